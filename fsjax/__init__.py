@@ -1,0 +1,3 @@
+"""fsjax: real-time freespace segmentation (obstacles and drop-offs) in JAX/Flax."""
+
+__version__ = "0.1.0"
