@@ -1,0 +1,319 @@
+"""FreespaceNet (Singhani 2019) and the MobileNetV2 pieces it is built from, in Flax linen.
+
+Layer for layer as in DESIGN.md, "Network":
+
+    image (B,S,S,3) --MobileNetV2 stem + 13 blocks--> (B,S/16,S/16,96)
+      --2 inverted residuals (6, 160)--> --1x1 conv 256-->
+      --atrous pyramid (1x1 | 3x3 d1 | 3x3 d2 | 3x3 d4, concat, 1x1 256)-->
+      --transposed conv 8x8/4--> (B,S/4,S/4,256)
+    aux (B,S/2,S/2,3) --3x3/2 conv 128 --1x1 conv 128--> (B,S/4,S/4,128)
+    concat --3x3 conv 256 --1x1 conv 2 --transposed conv 8x8/4--> logits (B,S,S,2)
+
+Channel 0 of the logits is obstacle/background, channel 1 free space. Batch norm lives
+only in the MobileNetV2 parts (stem, inverted residuals, the 1x1 256 conv after them);
+the pyramid and decoder convolutions have biases and ReLU, as the paper specifies.
+
+Parameter names are stable (``backbone/block_3/depthwise/conv/kernel`` ...) because
+:mod:`fsjax.pretrained` maps the ImageNet weights onto them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fsjax import ops
+from fsjax.config import ModelConfig
+
+# MobileNetV2 inverted-residual settings (expansion, filters, repeats, stride) of the full
+# ImageNet network; FreespaceNet uses the first five rows (13 blocks, output stride 16).
+MOBILENET_V2_BLOCKS = ((1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2),
+                       (6, 96, 3, 1), (6, 160, 3, 2), (6, 320, 1, 1))
+FEATURE_BLOCKS = 13
+# Keras MobileNetV2's batch-norm constants (the pretrained weights were trained with them).
+BN_EPSILON = 1e-3
+BN_MOMENTUM = 0.999
+
+
+def block_settings(num_blocks: int) -> list[tuple[int, int, int]]:
+    """(expansion, filters, stride) of each of the first ``num_blocks`` MobileNetV2 blocks."""
+    settings = []
+    for expansion, filters, repeats, stride in MOBILENET_V2_BLOCKS:
+        for r in range(repeats):
+            settings.append((expansion, filters, stride if r == 0 else 1))
+    return settings[:num_blocks]
+
+
+def bilinear_kernel(size: int, in_features: int, features: int) -> np.ndarray:
+    """``(size, size, in, out)`` transposed-conv kernel that upsamples each channel bilinearly.
+
+    The FCN initialisation: channel c maps to channel c with a separable triangle filter;
+    cross-channel weights are zero.
+    """
+    factor = (size + 1) // 2
+    centre = factor - 1 if size % 2 == 1 else factor - 0.5
+    taps = 1 - np.abs(np.arange(size) - centre) / factor
+    filt = np.outer(taps, taps).astype(np.float32)
+    kernel = np.zeros((size, size, in_features, features), np.float32)
+    for c in range(min(in_features, features)):
+        kernel[:, :, c, c] = filt
+    return kernel
+
+
+def bilinear_init(key, shape, dtype=jnp.float32):
+    """Flax initializer wrapper around :func:`bilinear_kernel` (the key is unused)."""
+    del key
+    return jnp.asarray(bilinear_kernel(shape[0], shape[2], shape[3]), dtype)
+
+
+def _dtype(config: ModelConfig):
+    return jnp.bfloat16 if config.dtype == "bfloat16" else jnp.float32
+
+
+class DepthwiseConv(nn.Module):
+    """3x3 depthwise convolution, "SAME" padding, no bias; kernel ``(3, 3, 1, C)``."""
+
+    stride: int = 1
+    kernel_size: int = 3
+    fast: bool = True
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        channels = x.shape[-1]
+        kernel = self.param("kernel", nn.initializers.lecun_normal(in_axis=(0, 1, 2), out_axis=3),
+                            (self.kernel_size, self.kernel_size, 1, channels), jnp.float32)
+        x = x.astype(self.dtype)
+        conv = ops.depthwise_conv if self.fast else ops.depthwise_conv_reference
+        return conv(x, kernel.astype(self.dtype), self.stride)
+
+
+class ConvBN(nn.Module):
+    """Convolution (no bias) + batch norm + optional ReLU6: MobileNetV2's basic unit.
+
+    ``depthwise=True`` makes it a depthwise convolution over the input channels (then
+    ``features`` must equal the input channel count).
+    """
+
+    features: int
+    kernel_size: int = 1
+    stride: int = 1
+    depthwise: bool = False
+    activation: bool = True
+    config: ModelConfig = ModelConfig()
+
+    @nn.compact
+    def __call__(self, x, train: bool = False):
+        dtype = _dtype(self.config)
+        if self.depthwise:
+            x = DepthwiseConv(self.stride, self.kernel_size, self.config.fast_ops, dtype, name="conv")(x)
+        else:
+            x = nn.Conv(self.features, (self.kernel_size, self.kernel_size), (self.stride, self.stride),
+                        padding="SAME", use_bias=False, dtype=dtype, name="conv")(x)
+        x = nn.BatchNorm(use_running_average=not train, momentum=BN_MOMENTUM, epsilon=BN_EPSILON,
+                         dtype=dtype, name="bn")(x)
+        return ops.relu6(x, self.config.relu6_as_relu) if self.activation else x
+
+
+class InvertedResidual(nn.Module):
+    """MobileNetV2 bottleneck: 1x1 expand (absent when expansion is 1), 3x3 depthwise,
+    linear 1x1 project, and a residual add when stride is 1 and the widths match."""
+
+    expansion: int
+    features: int
+    stride: int = 1
+    config: ModelConfig = ModelConfig()
+
+    @nn.compact
+    def __call__(self, x, train: bool = False):
+        in_features = x.shape[-1]
+        h = x
+        if self.expansion != 1:
+            h = ConvBN(in_features * self.expansion, 1, config=self.config, name="expand")(h, train)
+        h = ConvBN(h.shape[-1], 3, self.stride, depthwise=True, config=self.config,
+                   name="depthwise")(h, train)
+        h = ConvBN(self.features, 1, activation=False, config=self.config, name="project")(h, train)
+        if self.stride == 1 and in_features == self.features:
+            h = h + x.astype(h.dtype)
+        return h
+
+
+class MobileNetV2Features(nn.Module):
+    """MobileNetV2 (width 1.0) stem + the first ``num_blocks`` inverted residuals.
+
+    ``(B, S, S, 3)`` in [-1, 1] -> ``(B, S/16, S/16, 96)`` for the default 13 blocks.
+    """
+
+    num_blocks: int = FEATURE_BLOCKS
+    config: ModelConfig = ModelConfig()
+
+    @nn.compact
+    def __call__(self, x, train: bool = False):
+        x = ConvBN(32, 3, 2, config=self.config, name="stem")(x, train)
+        for i, (expansion, filters, stride) in enumerate(block_settings(self.num_blocks)):
+            x = InvertedResidual(expansion, filters, stride, self.config, name=f"block_{i}")(x, train)
+        return x
+
+
+class MobileNetV2Classifier(nn.Module):
+    """The full ImageNet MobileNetV2 (17 blocks, 1x1 conv 1280, pool, logits).
+
+    Built from the same blocks as FreespaceNet's backbone; used to prove that imported
+    ImageNet weights are mapped correctly (it must classify like the TFLite original).
+    """
+
+    num_classes: int = 1001
+    config: ModelConfig = ModelConfig()
+
+    @nn.compact
+    def __call__(self, x, train: bool = False):
+        x = MobileNetV2Features(17, self.config, name="backbone")(x, train)
+        x = ConvBN(1280, 1, config=self.config, name="head_conv")(x, train)
+        x = jnp.mean(x, axis=(1, 2), keepdims=True)
+        x = nn.Conv(self.num_classes, (1, 1), dtype=_dtype(self.config), name="logits")(x)
+        return x[:, 0, 0, :].astype(jnp.float32)
+
+
+class AtrousPyramid(nn.Module):
+    """Four parallel convs (1x1; 3x3 with dilation 1, 2, 4), 256 + ReLU each, no batch
+    norm; concatenated and fused by a 1x1 conv 256 + ReLU."""
+
+    features: int = 256
+    rates: Sequence[int] = (1, 2, 4)
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        branches = [nn.relu(nn.Conv(self.features, (1, 1), dtype=self.dtype, name="branch_1x1")(x))]
+        for rate in self.rates:
+            branches.append(nn.relu(nn.Conv(self.features, (3, 3), kernel_dilation=(rate, rate),
+                                            padding="SAME", dtype=self.dtype,
+                                            name=f"branch_d{rate}")(x)))
+        x = jnp.concatenate(branches, axis=-1)
+        return nn.relu(nn.Conv(self.features, (1, 1), dtype=self.dtype, name="fuse")(x))
+
+
+class Upsample4(nn.Module):
+    """Transposed convolution, kernel 8x8, stride 4, initialised to bilinear upsampling."""
+
+    features: int
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        return nn.ConvTranspose(self.features, (8, 8), (4, 4), padding="SAME",
+                                kernel_init=bilinear_init, dtype=self.dtype, name="deconv")(x)
+
+
+class FreespaceNet(nn.Module):
+    """The paper's network. ``image (B,S,S,3)`` and ``aux (B,S/2,S/2,3)``, both in [-1,1],
+    -> logits ``(B,S,S,2)`` float32 (channel 1 = free space).
+
+    ``aux`` is the Sobel X / Sobel Y / Laplacian input of :func:`fsjax.preprocess.aux_input`;
+    pass ``None`` when ``config.aux`` is off.
+    """
+
+    config: ModelConfig = ModelConfig()
+
+    @nn.compact
+    def __call__(self, image, aux=None, train: bool = False):
+        cfg = self.config
+        dtype = _dtype(cfg)
+        x = MobileNetV2Features(FEATURE_BLOCKS, cfg, name="backbone")(image, train)
+        x = InvertedResidual(6, 160, 1, cfg, name="head_block_0")(x, train)
+        x = InvertedResidual(6, 160, 1, cfg, name="head_block_1")(x, train)
+        x = ConvBN(256, 1, config=cfg, name="head_conv")(x, train)
+        if cfg.pyramid:
+            x = AtrousPyramid(dtype=dtype, name="pyramid")(x)
+        x = Upsample4(256, dtype, name="upsample_features")(x)
+        if cfg.aux:
+            if aux is None:
+                raise ValueError("FreespaceNet: config.aux is on, so the aux input is required")
+            a = nn.relu(nn.Conv(128, (3, 3), (2, 2), padding="SAME", dtype=dtype, name="aux_conv")(aux))
+            a = nn.relu(nn.Conv(128, (1, 1), dtype=dtype, name="aux_project")(a))
+            x = jnp.concatenate([x, a.astype(x.dtype)], axis=-1)
+        x = nn.relu(nn.Conv(256, (3, 3), padding="SAME", dtype=dtype, name="decoder_conv")(x))
+        x = nn.Conv(2, (1, 1), dtype=dtype, name="classifier")(x)
+        x = Upsample4(2, dtype, name="upsample_logits")(x)
+        return x.astype(jnp.float32)
+
+
+def probabilities(logits: jax.Array) -> jax.Array:
+    """``(..., 2)`` logits -> softmax probabilities (channel 1 = free)."""
+    return jax.nn.softmax(logits, axis=-1)
+
+
+def freespace_map(logits: jax.Array) -> jax.Array:
+    """``(B, H, W, 2)`` logits -> ``(B, H, W)`` uint8 freespace map (1 = free, the argmax)."""
+    return (logits[..., 1] > logits[..., 0]).astype(jnp.uint8)
+
+
+def input_shapes(config: ModelConfig, batch: int = 1):
+    """Shapes and dtypes of (image, aux) for a batch, as ``jax.ShapeDtypeStruct``s."""
+    s = config.size
+    image = jax.ShapeDtypeStruct((batch, s, s, 3), jnp.float32)
+    aux = jax.ShapeDtypeStruct((batch, s // 2, s // 2, 3), jnp.float32) if config.aux else None
+    return image, aux
+
+
+def init_variables(config: ModelConfig, key: jax.Array, batch: int = 1):
+    """Randomly initialised ``{'params', 'batch_stats'}`` for ``FreespaceNet(config)``."""
+    image, aux = input_shapes(config, batch)
+    model = FreespaceNet(config)
+    aux_value = None if aux is None else jnp.zeros(aux.shape, aux.dtype)
+    return jax.jit(model.init)(key, jnp.zeros(image.shape, image.dtype), aux_value)
+
+
+def abstract_variables(config: ModelConfig):
+    """Variable shapes of ``FreespaceNet(config)`` without computing anything."""
+    image, aux = input_shapes(config)
+    return jax.eval_shape(FreespaceNet(config).init, jax.random.PRNGKey(0), image, aux)
+
+
+def count_params(params) -> int:
+    """Number of scalars in a parameter tree (trainable parameters only when given 'params')."""
+    return int(sum(np.prod(p.shape) for p in jax.tree_util.tree_leaves(params)))
+
+
+@dataclasses.dataclass
+class _MacCounter:
+    macs: int = 0
+
+
+def count_flops(config: ModelConfig) -> int:
+    """FLOPs of one frame's forward pass (2 x multiply-adds of every conv), counted from shapes.
+
+    Transposed convolutions count only the kernel taps that meet real input pixels
+    (each input pixel scatters a kh x kw x C_out patch), which is how the paper's
+    4.4 G multiply-adds are counted. Element-wise ops (batch norm, activations) are not
+    counted. Runs under ``jax.eval_shape``: nothing is compiled.
+    """
+    counter = _MacCounter()
+
+    def interceptor(next_fun: Callable, args, kwargs, context):
+        out = next_fun(*args, **kwargs)
+        module = context.module
+        if context.method_name != "__call__":
+            return out
+        x = args[0]
+        if isinstance(module, nn.ConvTranspose):
+            kh, kw = module.kernel_size
+            counter.macs += int(np.prod(x.shape[:-1])) * kh * kw * x.shape[-1] * module.features
+        elif isinstance(module, nn.Conv):
+            kh, kw = module.kernel_size
+            counter.macs += int(np.prod(out.shape)) * kh * kw * x.shape[-1]
+        elif isinstance(module, DepthwiseConv):
+            counter.macs += int(np.prod(out.shape)) * module.kernel_size ** 2
+        return out
+
+    image, aux = input_shapes(config)
+    model = FreespaceNet(config)
+    variables = abstract_variables(config)
+    with nn.intercept_methods(interceptor):
+        jax.eval_shape(model.apply, variables, image, aux)
+    return 2 * counter.macs

@@ -1,0 +1,117 @@
+"""FreespaceNet: shapes at the paper's sizes, size and FLOPs, gradients, ablation switches."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fsjax import model
+from fsjax.config import ModelConfig, from_dict, to_dict
+from fsjax.errors import FsjaxError
+
+
+@pytest.mark.parametrize("size", [224, 512, 768])
+def test_output_shapes_at_paper_sizes(size):
+    config = ModelConfig(size=size)
+    image, aux = model.input_shapes(config, batch=2)
+    variables = model.abstract_variables(config)
+    logits = jax.eval_shape(model.FreespaceNet(config).apply, variables, image, aux)
+    assert logits.shape == (2, size, size, 2)
+    assert logits.dtype == jnp.float32
+
+
+@pytest.mark.parametrize("aux,pyramid", [(True, True), (False, True), (True, False), (False, False)])
+def test_ablations_build_and_shrink(aux, pyramid):
+    config = ModelConfig(size=224, aux=aux, pyramid=pyramid)
+    variables = model.abstract_variables(config)
+    image, aux_input = model.input_shapes(config)
+    logits = jax.eval_shape(model.FreespaceNet(config).apply, variables, image, aux_input)
+    assert logits.shape == (1, 224, 224, 2)
+    names = set(variables["params"])
+    assert ("aux_conv" in names) == aux
+    assert ("pyramid" in names) == pyramid
+
+
+def test_paper_size_and_flops():
+    config = ModelConfig(size=224)
+    params = model.count_params(model.abstract_variables(config)["params"])
+    flops = model.count_flops(config)
+    assert abs(params - 8.26e6) / 8.26e6 < 0.01, params
+    assert abs(flops - 8.8e9) / 8.8e9 < 0.02, flops
+    # FLOPs grow with the pixel count; parameters do not change with the input size
+    assert model.count_flops(ModelConfig(size=448)) == pytest.approx(4 * flops, rel=0.01)
+    assert model.count_params(model.abstract_variables(ModelConfig(size=512))["params"]) == params
+
+
+def test_gradients_reach_every_parameter():
+    config = ModelConfig(size=64)
+    variables = model.init_variables(config, jax.random.PRNGKey(0), batch=2)
+    key_image, key_mask = jax.random.split(jax.random.PRNGKey(1))
+    image = jax.random.uniform(key_image, (2, 64, 64, 3), minval=-1, maxval=1)
+    aux = jax.random.uniform(key_mask, (2, 32, 32, 3), minval=-1, maxval=1)
+    target = (jnp.arange(64)[None, :, None] > 32).astype(jnp.int32) * jnp.ones((2, 64, 64), jnp.int32)
+
+    def loss(params):
+        logits, _ = model.FreespaceNet(config).apply(
+            {"params": params, "batch_stats": variables["batch_stats"]}, image, aux, train=True,
+            mutable=["batch_stats"])
+        logp = jax.nn.log_softmax(logits)
+        return -jnp.mean(jnp.take_along_axis(logp, target[..., None], axis=-1))
+
+    grads = jax.jit(jax.grad(loss))(variables["params"])
+    flat = jax.tree_util.tree_flatten_with_path(grads)[0]
+    dead = [jax.tree_util.keystr(path) for path, g in flat if not np.any(np.asarray(g) != 0)]
+    assert not dead, f"no gradient reaches: {dead}"
+    assert all(np.all(np.isfinite(np.asarray(g))) for _, g in flat)
+
+
+def test_fast_ops_and_relu6_rewrite_do_not_change_the_function():
+    base = ModelConfig(size=32)
+    variables = model.init_variables(base, jax.random.PRNGKey(0))
+    image = jax.random.uniform(jax.random.PRNGKey(2), (1, 32, 32, 3), minval=-1, maxval=1)
+    aux = jax.random.uniform(jax.random.PRNGKey(3), (1, 16, 16, 3), minval=-1, maxval=1)
+    reference = model.FreespaceNet(ModelConfig(size=32, fast_ops=False)).apply(variables, image, aux)
+    for config in (base, ModelConfig(size=32, relu6_as_relu=True)):
+        out = model.FreespaceNet(config).apply(variables, image, aux)
+        np.testing.assert_allclose(out, reference, atol=1e-4, rtol=1e-4)
+    bf16 = model.FreespaceNet(ModelConfig(size=32, dtype="bfloat16")).apply(variables, image, aux)
+    assert bf16.dtype == jnp.float32
+    np.testing.assert_allclose(bf16, reference, atol=0.15 * float(jnp.max(jnp.abs(reference))) + 0.1)
+
+
+def test_transposed_convs_start_as_bilinear_upsampling():
+    kernel = model.bilinear_kernel(8, 2, 2)
+    assert kernel.shape == (8, 8, 2, 2)
+    np.testing.assert_array_equal(kernel[:, :, 0, 1], 0)
+    # a constant map stays constant away from the border after 4x bilinear upsampling
+    x = jnp.ones((1, 6, 6, 2))
+    up = model.Upsample4(2)
+    variables = up.init(jax.random.PRNGKey(0), x)
+    y = up.apply(variables, x)
+    assert y.shape == (1, 24, 24, 2)
+    np.testing.assert_allclose(y[0, 4:-4, 4:-4], 1.0, atol=1e-6)
+    # a ramp stays a ramp (linear interpolation), slope divided by the factor
+    ramp = jnp.broadcast_to(jnp.arange(6, dtype=jnp.float32)[None, None, :, None], (1, 6, 6, 2))
+    row = up.apply(variables, ramp)[0, 12, 4:-4, 0]
+    np.testing.assert_allclose(np.diff(row), 0.25, atol=1e-5)
+
+
+def test_freespace_map_and_probabilities():
+    logits = jnp.array([[[[2.0, 1.0], [0.0, 3.0]]]])
+    np.testing.assert_array_equal(model.freespace_map(logits), [[[0, 1]]])
+    probs = model.probabilities(logits)
+    np.testing.assert_allclose(probs.sum(-1), 1.0, atol=1e-6)
+    assert float(probs[0, 0, 1, 1]) > 0.9
+
+
+def test_config_validation_and_round_trip():
+    config = ModelConfig(size=512, aux=False, dtype="bfloat16")
+    assert from_dict(ModelConfig, to_dict(config)) == config
+    with pytest.raises(FsjaxError, match="size"):
+        ModelConfig(size=100)
+    with pytest.raises(FsjaxError, match="dtype"):
+        ModelConfig(dtype="float16")
+    with pytest.raises(FsjaxError, match="colour"):
+        from_dict(ModelConfig, {"colour": 1})
+    with pytest.raises(FsjaxError, match="aux"):
+        from_dict(ModelConfig, {"aux": "yes"})
