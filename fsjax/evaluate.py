@@ -1,0 +1,116 @@
+"""Freespace metrics: confusion matrix, per-class IoU, mIoU (the paper's metric), accuracy,
+precision and recall — and the jitted evaluation of a model on whole frames.
+
+Class 0 is obstacle / not free, class 1 is free space; label 255 is ignored (void).
+Predictions are scored at the label's native resolution: the model's SxS output is mapped
+back through the resize and the bottom-2/3 crop, and the top third counts as not free.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Iterable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fsjax import preprocess
+from fsjax.model import FreespaceNet
+
+IGNORE = 255
+METRIC_NAMES = ("miou", "iou_free", "iou_obstacle", "pixel_acc", "precision_free", "recall_free")
+
+
+def confusion_matrix(prediction: jax.Array, label: jax.Array) -> jax.Array:
+    """``(…, H, W)`` predictions in {0,1} and labels in {0,1,255} -> ``(2, 2)`` int32 counts.
+
+    ``matrix[t, p]`` counts pixels of true class ``t`` predicted as ``p``; ignored labels
+    are not counted.
+    """
+    label = label.astype(jnp.int32)
+    prediction = prediction.astype(jnp.int32)
+    valid = label != IGNORE
+    index = jnp.where(valid, 2 * label + prediction, 4)
+    counts = jnp.bincount(index.reshape(-1), length=5)
+    return counts[:4].reshape(2, 2).astype(jnp.int32)
+
+
+def metrics_from_confusion(matrix) -> dict:
+    """Metrics from a ``(2, 2)`` confusion matrix, as Python floats.
+
+    IoU of a class with no true and no predicted pixels is 1.0 (nothing to get wrong);
+    precision/recall with an empty denominator likewise.
+    """
+    m = np.asarray(matrix, np.float64)
+    tn, fp, fn, tp = m[0, 0], m[0, 1], m[1, 0], m[1, 1]
+
+    def ratio(num, den):
+        return float(num / den) if den > 0 else 1.0
+
+    iou_free = ratio(tp, tp + fp + fn)
+    iou_obstacle = ratio(tn, tn + fn + fp)
+    return {"miou": (iou_free + iou_obstacle) / 2, "iou_free": iou_free, "iou_obstacle": iou_obstacle,
+            "pixel_acc": ratio(tn + tp, m.sum()), "precision_free": ratio(tp, tp + fp),
+            "recall_free": ratio(tp, tp + fn)}
+
+
+def logits_to_frame(logits: jax.Array, frame_hw: tuple[int, int], crop_keep: float = 2 / 3) -> jax.Array:
+    """``(B, S, S, 2)`` model logits -> ``(B, H, W)`` uint8 freespace map of the original frame.
+
+    The logits are resized (bilinear) to the cropped region's size and placed at the bottom;
+    rows above the crop (the sky, in the paper's setting) are not free.
+    """
+    height, width = frame_hw
+    kept = height - int(round(height * (1 - crop_keep)))
+    resized = jax.image.resize(logits, (logits.shape[0], kept, width, 2), method="linear")
+    free = (resized[..., 1] > resized[..., 0]).astype(jnp.uint8)
+    return jnp.pad(free, ((0, 0), (height - kept, 0), (0, 0)))
+
+
+def make_predict_fn(model: FreespaceNet) -> Callable:
+    """Jitted ``(variables, frames (B,H,W,3) uint8) -> (B,H,W) uint8`` freespace maps."""
+    config = model.config
+
+    @jax.jit
+    def predict(variables, frames):
+        image, aux = preprocess.preprocess(frames, config.size)
+        logits = model.apply(variables, image, aux if config.aux else None)
+        return logits_to_frame(logits, frames.shape[1:3])
+
+    return predict
+
+
+def make_confusion_fn(model: FreespaceNet) -> Callable:
+    """Jitted ``(variables, frames uint8 (B,H,W,3), labels uint8 (B,H,W)) -> (2,2)`` counts."""
+    predict = make_predict_fn(model)
+
+    @jax.jit
+    def confusion(variables, frames, labels):
+        return confusion_matrix(predict(variables, frames), labels)
+
+    return confusion
+
+
+def evaluate(model: FreespaceNet, variables, frames: np.ndarray, labels: np.ndarray,
+             batch_size: int = 8, progress: Callable[[Iterable], Iterable] | None = None,
+             confusion_fn: Callable | None = None) -> dict:
+    """Metrics of ``model`` on whole frames ``(N,H,W,3) uint8`` with labels ``(N,H,W)`` uint8.
+
+    The last partial batch is padded with ignored labels so only one shape is compiled.
+    Returns the :data:`METRIC_NAMES` metrics plus ``n_images``.
+    """
+    confusion_fn = confusion_fn or make_confusion_fn(model)
+    total = np.zeros((2, 2), np.int64)
+    starts = range(0, len(frames), batch_size)
+    for start in (progress(starts) if progress else starts):
+        batch_frames = frames[start:start + batch_size]
+        batch_labels = labels[start:start + batch_size]
+        missing = batch_size - len(batch_frames)
+        if missing:
+            batch_frames = np.concatenate([batch_frames, np.zeros((missing,) + frames.shape[1:], frames.dtype)])
+            batch_labels = np.concatenate(
+                [batch_labels, np.full((missing,) + labels.shape[1:], IGNORE, labels.dtype)])
+        total += np.asarray(confusion_fn(variables, batch_frames, batch_labels), np.int64)
+    result = metrics_from_confusion(total)
+    result["n_images"] = int(len(frames))
+    return result
