@@ -81,3 +81,230 @@ class ModelConfig:
         if self.dtype not in DTYPES:
             raise FsjaxError(f"model config: field 'dtype' must be one of {', '.join(DTYPES)}, "
                              f"got {self.dtype!r}")
+
+
+# --------------------------------------------------------------------------- camera
+
+# Distortion models as ROS camera_info names them, and how many coefficients each uses, in
+# OpenCV order: plumb_bob k1 k2 p1 p2 k3; rational_polynomial k1 k2 p1 p2 k3 k4 k5 k6;
+# equidistant (OpenCV fisheye) k1 k2 k3 k4.
+DISTORTION_COEFFICIENTS = {"none": 0, "plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
+DISTORTION_MODELS = tuple(DISTORTION_COEFFICIENTS)
+
+# The documented default camera (see CameraConfig): a generic 640x480 camera with a 65 deg
+# horizontal field of view, 0.5 m above the ground, tilted 20 deg down.
+DEFAULT_CAMERA_WIDTH = 640
+DEFAULT_CAMERA_HEIGHT = 480
+DEFAULT_FOCAL_PX = 500.0
+
+
+def _finite(value: float) -> bool:
+    return abs(value) < float("inf")  # False for inf and NaN
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """A calibrated camera and its mounting on the robot (fsjax.geometry uses it).
+
+    Pixel coordinates follow OpenCV: the centre of the top-left pixel is (0, 0). The base frame
+    is REP 103 (x forward, y left, z up, metres); the ground is its plane z = 0.
+
+    The default is a documented generic camera, used when there is no calibration: 640x480,
+    fx = fy = 500 px (65 deg horizontal field of view), principal point at the image centre,
+    no distortion, 0.5 m above the ground on the robot's centre line, looking forward, tilted
+    20 deg down. :meth:`default_for` gives the same camera for another image size (CamVid
+    frames: ``CameraConfig.default_for(480, 360)``).
+
+    Attributes:
+      width, height: size in pixels of the images the intrinsics belong to.
+      fx, fy, cx, cy: camera matrix, pixels.
+      distortion_model: "none", "plumb_bob", "rational_polynomial" or "equidistant" (fisheye).
+      distortion: coefficients in OpenCV order (see DISTORTION_COEFFICIENTS); missing
+        trailing ones are 0, extra ones must be 0.
+      height_m: camera height above the ground, metres, > 0.
+      pitch_deg: tilt, positive looks down (rotation about base +y, REP 103), in [-90, 90].
+      roll_deg: rotation about the viewing direction, positive lifts the camera's left side.
+      yaw_deg: rotation about the vertical, positive turns the camera to the left.
+      x_m, y_m: camera position in the base frame (forward, left), metres.
+      max_range_m: ground points farther than this from the camera (horizontally) are dropped.
+      frame_id: name of the base frame the points are expressed in.
+      camera_to_base: instead of height_m / pitch / roll / yaw / x_m / y_m (then ignored), a
+        full 4x4 transform, 16 numbers row-major (or 12: its top three rows), taking points in
+        the camera optical frame (x right, y down, z forward) to the base frame. Empty: unused.
+    """
+
+    width: int = DEFAULT_CAMERA_WIDTH
+    height: int = DEFAULT_CAMERA_HEIGHT
+    fx: float = DEFAULT_FOCAL_PX
+    fy: float = DEFAULT_FOCAL_PX
+    cx: float = (DEFAULT_CAMERA_WIDTH - 1) / 2
+    cy: float = (DEFAULT_CAMERA_HEIGHT - 1) / 2
+    distortion_model: str = "none"
+    distortion: tuple = ()
+    height_m: float = 0.5
+    pitch_deg: float = 20.0
+    roll_deg: float = 0.0
+    yaw_deg: float = 0.0
+    x_m: float = 0.0
+    y_m: float = 0.0
+    max_range_m: float = 10.0
+    frame_id: str = "base_link"
+    camera_to_base: tuple = ()
+
+    @classmethod
+    def default_for(cls, width: int, height: int, **mounting: Any) -> "CameraConfig":
+        """The default camera for ``width x height`` images: same horizontal field of view
+        (fx = fy = 500 * width / 640), centred principal point, no distortion; ``mounting``
+        overrides other fields (height_m=..., pitch_deg=...)."""
+        focal = DEFAULT_FOCAL_PX * width / DEFAULT_CAMERA_WIDTH
+        return cls(width=width, height=height, fx=focal, fy=focal, cx=(width - 1) / 2,
+                   cy=(height - 1) / 2, **mounting)
+
+    def scaled_to(self, width: int, height: int) -> "CameraConfig":
+        """The same camera for images resized to ``width x height`` (intrinsics scaled,
+        pixel-centre convention; distortion and mounting unchanged)."""
+        sx, sy = width / self.width, height / self.height
+        return dataclasses.replace(self, width=width, height=height, fx=self.fx * sx,
+                                   fy=self.fy * sy, cx=(self.cx + 0.5) * sx - 0.5,
+                                   cy=(self.cy + 0.5) * sy - 0.5)
+
+    def __post_init__(self):
+        def fail(name, problem):
+            value = getattr(self, name)
+            raise FsjaxError(f"camera config: field '{name}' {problem}, got {value!r}")
+
+        def number(name):  # coerce to float so equal configs compare and hash equal
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
+                fail(name, "must be a finite number")
+            object.__setattr__(self, name, float(value))
+            return float(value)
+
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                fail(name, "must be a positive integer (pixels)")
+        for name in ("fx", "fy", "height_m", "max_range_m"):
+            if number(name) <= 0:
+                fail(name, "must be positive")
+        for name in ("cx", "cy", "x_m", "y_m"):
+            number(name)
+        for name, limit in (("pitch_deg", 90.0), ("roll_deg", 180.0), ("yaw_deg", 180.0)):
+            if abs(number(name)) > limit:
+                fail(name, f"must be in [-{limit:g}, {limit:g}] degrees")
+        if not isinstance(self.frame_id, str) or not self.frame_id:
+            fail("frame_id", "must be a non-empty string")
+        self._check_distortion()
+        self._check_camera_to_base()
+
+    def _check_distortion(self):
+        if self.distortion_model not in DISTORTION_COEFFICIENTS:
+            raise FsjaxError(f"camera config: field 'distortion_model' must be one of "
+                             f"{', '.join(DISTORTION_MODELS)}, got {self.distortion_model!r}")
+        try:
+            coefficients = tuple(self.distortion)
+        except TypeError:
+            coefficients = None
+        if coefficients is None or not all(
+                isinstance(c, (int, float)) and not isinstance(c, bool) and _finite(c)
+                for c in coefficients):
+            raise FsjaxError(f"camera config: field 'distortion' must be a list of finite "
+                             f"numbers, got {self.distortion!r}")
+        used = DISTORTION_COEFFICIENTS[self.distortion_model]
+        if any(c != 0 for c in coefficients[used:]):
+            raise FsjaxError(f"camera config: field 'distortion' has {len(coefficients)} "
+                             f"coefficients but the {self.distortion_model} model uses {used}; "
+                             f"the extra ones must be 0, got {list(coefficients)}")
+        object.__setattr__(self, "distortion", tuple(float(c) for c in coefficients))
+
+    def _check_camera_to_base(self):
+        def fail(problem):
+            raise FsjaxError(f"camera config: field 'camera_to_base' {problem}")
+
+        try:
+            values = tuple(self.camera_to_base)
+        except TypeError:
+            fail(f"must be 16 (or 12) numbers, got {self.camera_to_base!r}")
+        if not values:
+            object.__setattr__(self, "camera_to_base", ())
+            return
+        if len(values) not in (12, 16) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and _finite(v)
+                for v in values):
+            fail(f"must be 16 (or 12) finite numbers, a row-major 4x4 transform, got {values!r}")
+        values = tuple(float(v) for v in values[:12]) + (0.0, 0.0, 0.0, 1.0)
+        if len(self.camera_to_base) == 16 and tuple(self.camera_to_base[12:]) != (0, 0, 0, 1):
+            fail(f"must have last row 0 0 0 1, got {list(self.camera_to_base[12:])}")
+        rotation = [values[0:3], values[4:7], values[8:11]]
+        for i in range(3):
+            for j in range(3):
+                dot = sum(rotation[i][k] * rotation[j][k] for k in range(3))
+                if abs(dot - (i == j)) > 1e-4:
+                    fail("must have a rotation (orthonormal, det +1) as its top-left 3x3")
+        (a, b, c), (d, e, f), (g, h, i) = rotation
+        if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:
+            fail("must have a rotation (orthonormal, det +1) as its top-left 3x3, not a reflection")
+        if values[11] <= 0:
+            fail(f"must put the camera above the ground: its z translation (row 3, column 4) "
+                 f"must be positive, got {values[11]}")
+        object.__setattr__(self, "camera_to_base", values)
+
+
+# --------------------------------------------------------------------------- training
+
+LOSSES = ("bce", "softmax_ce")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """How to train (DESIGN.md, "Training"); the paper's recipe by default, but for the epochs.
+
+    The learning rate follows the paper's "poly" decay per epoch:
+    ``lr(epoch) = learning_rate * ((epochs - epoch) / epochs) ** poly_power``.
+
+    Attributes:
+      epochs: E in the schedule (paper: 1000).
+      samples_per_epoch: frames drawn per epoch (reference code: 200).
+      batch_size: per step, over all devices (paper: 16).
+      learning_rate: initial Adam learning rate (paper: 0.0006).
+      poly_power: exponent of the poly decay (paper: 0.9).
+      loss: "bce" (the paper's binary cross-entropy of softmax vs one-hot) or "softmax_ce".
+      seed: drives initialisation, batch order and augmentation.
+      augment: apply the paper's augmentation on device.
+      checkpoint_every: save every N steps (0: at the end of every epoch).
+      keep: how many recent checkpoints to keep (the best by val mIoU is kept apart).
+      eval_every: evaluate on the validation set every N epochs (0: never).
+    """
+
+    epochs: int = 1000
+    samples_per_epoch: int = 200
+    batch_size: int = 16
+    learning_rate: float = 6e-4
+    poly_power: float = 0.9
+    loss: str = "bce"
+    seed: int = 0
+    augment: bool = True
+    checkpoint_every: int = 0
+    keep: int = 3
+    eval_every: int = 1
+
+    def __post_init__(self):
+        for name in ("epochs", "samples_per_epoch", "batch_size", "keep"):
+            if getattr(self, name) < 1:
+                raise FsjaxError(f"train config: field '{name}' must be at least 1, got {getattr(self, name)}")
+        for name in ("checkpoint_every", "eval_every"):
+            if getattr(self, name) < 0:
+                raise FsjaxError(f"train config: field '{name}' must be 0 or more, got {getattr(self, name)}")
+        if not self.learning_rate > 0:
+            raise FsjaxError(f"train config: field 'learning_rate' must be positive, got {self.learning_rate}")
+        if self.loss not in LOSSES:
+            raise FsjaxError(f"train config: field 'loss' must be one of {', '.join(LOSSES)}, got {self.loss!r}")
+
+    @property
+    def steps_per_epoch(self) -> int:
+        """Optimizer steps per epoch (at least one)."""
+        return max(1, self.samples_per_epoch // self.batch_size)
+
+    @property
+    def total_steps(self) -> int:
+        return self.epochs * self.steps_per_epoch

@@ -1,0 +1,254 @@
+"""Training arrays at the model's input size, and endless, resumable random batches.
+
+:func:`prepare` applies the model's input transform once, host-side (bottom 2/3 crop, then a
+resize to ``S x S``), so a training step only gathers a batch. :func:`random_batches` yields
+batches in an order that is a pure function of ``(seed, step)``: a run resumed at
+``start_step=k`` sees exactly the batches an uninterrupted run would have from step k on.
+Augmentation is not applied here; it runs on device inside the train step
+(:mod:`fsjax.data.augment`).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import functools
+import os
+import queue
+import threading
+from typing import Any, Iterator, Optional
+
+import cv2
+import jax
+import numpy as np
+
+from fsjax.data.dataset import Dataset
+from fsjax.errors import FsjaxError
+
+KEEP = 2 / 3  # fraction of rows kept, from the bottom (the top third is above the horizon)
+
+
+def crop_rows(height: int, keep: float = KEEP) -> slice:
+    """The rows a bottom crop keeps: the last ``round(height * keep)`` (at least one)."""
+    return slice(height - max(1, int(round(height * keep))), height)
+
+
+def nearest_indices(n_in: int, n_out: int) -> np.ndarray:
+    """``(n_out,) int64`` source index of each output pixel centre of a nearest resize."""
+    return np.minimum(((np.arange(n_out) + 0.5) * n_in / n_out).astype(np.int64), n_in - 1)
+
+
+def prepare(dataset: Dataset, size: int, keep: float = KEEP) -> tuple[np.ndarray, np.ndarray]:
+    """A dataset at the network's input size (cached per dataset and size).
+
+    Frames: bottom crop, then :func:`resize_frame` (area-averaging when shrinking, bilinear
+    when enlarging), rounded to uint8. Labels: the same crop, then
+    nearest-neighbour at pixel centres, so labels never mix and ``IGNORE`` stays 255.
+
+    Args:
+      dataset: frames ``(N, H, W, 3) uint8`` and labels ``(N, H, W) uint8``.
+      size: output height = width ``S``.
+      keep: fraction of rows kept from the bottom.
+
+    Returns:
+      ``(images (N, S, S, 3) uint8, labels (N, S, S) uint8)``, read-only.
+    """
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+        raise FsjaxError(f"prepare: 'size' must be a positive integer, got {size!r}")
+    if not 0.0 < keep <= 1.0:
+        raise FsjaxError(f"prepare: 'keep' must be a fraction in (0, 1], got {keep!r}")
+    return _prepare(dataset, int(size), float(keep))
+
+
+@functools.lru_cache(maxsize=4)
+def _prepare(dataset: Dataset, size: int, keep: float) -> tuple[np.ndarray, np.ndarray]:
+    height, width = dataset.frame_size
+    rows = crop_rows(height, keep)
+    crop_height = rows.stop - rows.start
+    with concurrent.futures.ThreadPoolExecutor(min(8, os.cpu_count() or 1)) as pool:
+        images = np.stack(list(pool.map(lambda frame: resize_frame(frame[rows], size),
+                                        dataset.frames)))
+    labels = dataset.labels[:, rows][:, nearest_indices(crop_height, size)]
+    labels = np.ascontiguousarray(labels[:, :, nearest_indices(width, size)])
+    images.setflags(write=False)
+    labels.setflags(write=False)
+    return images, labels
+
+
+def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
+    """``(H, W, 3) uint8`` -> ``(size, size, 3) uint8``, one axis at a time.
+
+    Each axis is area-averaged when it shrinks (antialiased, like the device-side resize of
+    the model input) and bilinear when it grows; float32 between the two passes.
+    """
+    def interpolation(n_in: int, n_out: int) -> int:
+        return cv2.INTER_AREA if n_out < n_in else cv2.INTER_LINEAR
+
+    height, width = frame.shape[:2]
+    image = cv2.resize(frame.astype(np.float32), (size, height),
+                       interpolation=interpolation(width, size))
+    image = cv2.resize(image, (size, size), interpolation=interpolation(height, size))
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+def epoch_permutation(num_examples: int, seed: int, epoch: int) -> np.ndarray:
+    """``(num_examples,) int64``: the order of the examples in one epoch."""
+    return np.random.default_rng((seed, epoch)).permutation(num_examples)
+
+
+def batch_indices(num_examples: int, batch_size: int, seed: int, step: int) -> np.ndarray:
+    """``(batch_size,) int64``: the examples of the batch at ``step``.
+
+    The batches cut one endless stream: the concatenated epoch permutations. Every example is
+    seen once per epoch; a batch may straddle two epochs (or more, if larger than one).
+    """
+    positions = np.arange(step * batch_size, (step + 1) * batch_size)
+    epochs = positions // num_examples
+    indices = np.empty(batch_size, np.int64)
+    for epoch in np.unique(epochs):
+        here = epochs == epoch
+        indices[here] = epoch_permutation(num_examples, seed, int(epoch))[
+            positions[here] % num_examples]
+    return indices
+
+
+class BatchIterator:
+    """Endless ``(images (B, S, S, 3) uint8, labels (B, S, S) uint8)`` device batches.
+
+    A background thread gathers and ``jax.device_put``s up to ``prefetch`` batches ahead, so
+    the device does not wait for the host. ``step`` is the step of the next batch returned.
+    Call :meth:`close` (or use it as a context manager) to stop the thread early; it also
+    stops when the iterator is garbage-collected.
+    """
+
+    def __init__(self, images: np.ndarray, labels: np.ndarray, batch_size: int, seed: int,
+                 start_step: int = 0, prefetch: int = 2, sharding: Any = None):
+        _check_batches_args(images, labels, batch_size, seed, start_step, prefetch)
+        self.step = start_step
+        self._make = functools.partial(_device_batch, images, labels, batch_size, seed,
+                                       sharding)
+        self._queue: Optional[queue.Queue] = None
+        self._stop = threading.Event()
+        if prefetch > 0:
+            self._queue = queue.Queue(maxsize=prefetch)
+            # The thread holds the queue and the arrays, never self, so dropping the
+            # iterator lets __del__ stop it.
+            self._thread = threading.Thread(
+                target=_produce, args=(self._make, start_step, self._queue, self._stop),
+                daemon=True, name="fsjax-batches")
+            self._thread.start()
+
+    def __iter__(self) -> "BatchIterator":
+        return self
+
+    def __next__(self) -> tuple[jax.Array, jax.Array]:
+        if self._stop.is_set():
+            raise StopIteration
+        if self._queue is None:
+            batch = self._make(self.step)
+        else:
+            step, batch = self._queue.get()
+            if isinstance(batch, BaseException):
+                self.close()
+                raise batch
+            assert step == self.step
+        self.step += 1
+        return batch
+
+    def close(self) -> None:
+        """Stop the prefetch thread; the iterator then stops."""
+        self._stop.set()
+        if self._queue is not None:
+            while True:  # unblock a producer waiting on a full queue
+                try:
+                    self._queue.get_nowait()
+                except queue.Empty:
+                    break
+            self._thread.join(timeout=10)
+
+    def __enter__(self) -> "BatchIterator":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    def __del__(self):
+        if hasattr(self, "_stop"):  # absent if __init__ rejected its arguments
+            self._stop.set()
+
+
+def random_batches(images: np.ndarray, labels: np.ndarray, batch_size: int, seed: int,
+                   start_step: int = 0, prefetch: int = 2, sharding: Any = None) -> BatchIterator:
+    """Endless random batches; the batch at step k depends only on ``(seed, k)``.
+
+    Args:
+      images: ``(N, S, S, 3) uint8`` (e.g. from :func:`prepare`).
+      labels: ``(N, S, S) uint8``.
+      batch_size: ``B``; may exceed N (a batch then spans several epochs).
+      seed: non-negative integer that fixes the order.
+      start_step: step of the first batch (to resume a run).
+      prefetch: batches prepared ahead by a background thread; 0 = none, on demand.
+      sharding: passed to ``jax.device_put`` (default: the default device).
+
+    Returns:
+      A :class:`BatchIterator` of ``(images (B, S, S, 3) uint8, labels (B, S, S) uint8)``
+      device arrays, images ``[batch_indices(N, B, seed, k)]`` at step k.
+    """
+    return BatchIterator(images, labels, batch_size, seed, start_step, prefetch, sharding)
+
+
+def eval_batches(images: np.ndarray, labels: np.ndarray,
+                 batch_size: int) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Every example once, in order, in fixed-size batches (one jit compilation).
+
+    Yields:
+      ``(images (B, S, S, 3), labels (B, S, S), valid (B,) bool)`` host arrays; the last
+      batch is padded with zeros, marked ``valid = False``.
+    """
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise FsjaxError(f"batch size must be a positive integer, got {batch_size!r}")
+    for start in range(0, len(images), batch_size):
+        count = min(batch_size, len(images) - start)
+        valid = np.arange(batch_size) < count
+        pad = [(0, batch_size - count)]
+        yield (np.pad(images[start:start + count], pad + [(0, 0)] * (images.ndim - 1)),
+               np.pad(labels[start:start + count], pad + [(0, 0)] * (labels.ndim - 1)),
+               valid)
+
+
+def _device_batch(images, labels, batch_size, seed, sharding, step):
+    indices = batch_indices(len(images), batch_size, seed, step)
+    return jax.device_put((images[indices], labels[indices]), sharding)
+
+
+def _produce(make, step, out: queue.Queue, stop: threading.Event) -> None:
+    try:
+        while not stop.is_set():
+            _put(out, (step, make(step)), stop)
+            step += 1
+    except BaseException as error:  # handed to the consumer, raised by __next__
+        _put(out, (step, error), stop)
+
+
+def _put(out: queue.Queue, item, stop: threading.Event) -> None:
+    while not stop.is_set():
+        try:
+            out.put(item, timeout=0.1)
+            return
+        except queue.Full:
+            continue
+
+
+def _check_batches_args(images, labels, batch_size, seed, start_step, prefetch) -> None:
+    def integer(value):
+        return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+    if images.ndim != 4 or images.shape[-1] != 3 or labels.shape != images.shape[:3]:
+        raise ValueError(f"random_batches: images must be (N, S, S, 3) and labels (N, S, S), "
+                         f"got {images.shape} and {labels.shape}")
+    if len(images) == 0:
+        raise FsjaxError("random_batches: the dataset is empty")
+    for name, value, least in (("batch size", batch_size, 1), ("seed", seed, 0),
+                               ("start step", start_step, 0), ("prefetch", prefetch, 0)):
+        if not integer(value) or value < least:
+            raise FsjaxError(f"random_batches: {name} must be an integer >= {least}, "
+                             f"got {value!r}")

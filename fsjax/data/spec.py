@@ -1,0 +1,93 @@
+"""Datasets named by one spec string, as the CLI and configs name them.
+
+* ``folder:PATH`` - ``PATH/images`` + ``PATH/masks`` (see :mod:`fsjax.data.folder`).
+* ``camvid:PATH`` - SegNet-layout CamVid, free space = Road; ``camvid:PATH?free=3,4`` lists
+  the free classes (here Road and Pavement).
+* ``synthetic[:...]`` - reserved for the synthetic-scene generator (not available yet).
+
+Options follow a ``?`` as ``key=value`` pairs joined by ``&``. A new scheme is one entry in
+``LOADERS``: a function ``(location, options, split) -> Dataset``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Mapping
+
+from fsjax.data.camvid import load_camvid
+from fsjax.data.dataset import SPLITS, Dataset
+from fsjax.data.folder import load_folder
+from fsjax.errors import FsjaxError
+
+
+def _folder(location: str, options: Mapping[str, str], split: str) -> Dataset:
+    _check_options("folder", options, ())
+    return load_folder(_required_path("folder", location), split)
+
+
+def _camvid(location: str, options: Mapping[str, str], split: str) -> Dataset:
+    _check_options("camvid", options, ("free",))
+    free = (3,)
+    if "free" in options:
+        try:
+            free = tuple(int(part) for part in options["free"].split(","))
+        except ValueError:
+            raise FsjaxError(f"camvid: option 'free={options['free']}' must be comma-separated "
+                             f"class indices, e.g. free=3,4") from None
+    return load_camvid(_required_path("camvid", location), split, free)
+
+
+def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset:
+    raise FsjaxError("synthetic dataset not available yet; use folder:PATH or camvid:PATH")
+
+
+LOADERS: dict[str, Callable[[str, Mapping[str, str], str], Dataset]] = {
+    "folder": _folder,
+    "camvid": _camvid,
+    "synthetic": _synthetic,
+}
+USAGE = "folder:PATH, camvid:PATH[?free=3,4], synthetic"
+
+
+def load_dataset(spec: str, split: str = "train") -> Dataset:
+    """The dataset a spec string names (module docstring), one split of it.
+
+    Args:
+      spec: e.g. ``"camvid:/data/camvid?free=3,4"`` or ``"folder:~/robot_frames"``.
+      split: "train", "val" or "test". A ``folder:`` dataset without split subfolders
+        returns the same frames for every split.
+
+    Raises:
+      FsjaxError: unknown scheme or option, bad split, or any problem with the files.
+    """
+    if split not in SPLITS:
+        raise FsjaxError(f"dataset split {split!r} is not one of {', '.join(SPLITS)}")
+    scheme, _, rest = spec.partition(":")
+    location, _, query = rest.partition("?")
+    if scheme not in LOADERS:
+        raise FsjaxError(f"dataset {spec!r}: unknown kind {scheme!r}; known: {USAGE}")
+    return LOADERS[scheme](location, _parse_options(spec, query), split)
+
+
+def _parse_options(spec: str, query: str) -> dict[str, str]:
+    options: dict[str, str] = {}
+    for item in filter(None, query.split("&")):
+        key, equals, value = item.partition("=")
+        if not equals or not key:
+            raise FsjaxError(f"dataset {spec!r}: option {item!r} is not key=value")
+        if key in options:
+            raise FsjaxError(f"dataset {spec!r}: option {key!r} given twice")
+        options[key] = value
+    return options
+
+
+def _check_options(scheme: str, options: Mapping[str, str], known: tuple[str, ...]) -> None:
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise FsjaxError(f"{scheme}: unknown option(s) {', '.join(unknown)}; "
+                         f"known: {', '.join(known) or 'none'}")
+
+
+def _required_path(scheme: str, location: str) -> str:
+    if not location:
+        raise FsjaxError(f"{scheme}: needs a path, as {scheme}:PATH")
+    return location

@@ -1,0 +1,134 @@
+"""Training: loss decreases, the poly schedule, exact resume, the loss masks void."""
+
+import json
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fsjax import checkpoint, train
+from fsjax.cli import main
+from fsjax.config import ModelConfig, TrainConfig
+from fsjax.data.batches import random_batches
+from fsjax.errors import FsjaxError
+
+SIZE = 32
+
+
+def tiny_dataset(n=6, size=SIZE, seed=0):
+    """Frames whose lower part (below a random horizon) is a bright textured floor = free."""
+    rng = np.random.default_rng(seed)
+    images = rng.integers(0, 90, (n, size, size, 3)).astype(np.uint8)
+    labels = np.zeros((n, size, size), np.uint8)
+    for i in range(n):
+        row = int(rng.integers(size // 4, 3 * size // 4))
+        images[i, row:] = rng.integers(160, 255, (size - row, size, 3))
+        labels[i, row:] = 1
+    labels[:, 0, 0] = 255
+    return images, labels
+
+
+def run_fit(out, images, labels, train_config, stop_at_step=None, resume=False):
+    model_config = ModelConfig(size=SIZE)
+    return train.fit(model_config, train_config, images, labels, out,
+                     batches=lambda start: random_batches(images, labels, train_config.batch_size,
+                                                          train_config.seed, start_step=start),
+                     resume=resume, stop_at_step=stop_at_step)
+
+
+def test_poly_schedule_equals_the_formula():
+    config = TrainConfig(epochs=1000, samples_per_epoch=200, batch_size=16)
+    schedule = train.poly_schedule(config)
+    spe = config.steps_per_epoch
+    assert spe == 12
+    for epoch in (0, 1, 10, 500, 999):
+        expected = 0.0006 * ((1000 - epoch) / 1000) ** 0.9
+        for step in (epoch * spe, epoch * spe + spe - 1):
+            assert float(schedule(step)) == pytest.approx(expected, rel=1e-6)
+    assert float(schedule(1000 * spe)) == 0.0
+
+
+def test_loss_ignores_void_and_bce_matches_keras_definition():
+    logits = jnp.array([[[[2.0, -1.0], [0.5, 0.5], [9.0, -9.0]]]])
+    labels = jnp.array([[[0, 1, 255]]], jnp.uint8)
+    p = np.asarray(jax.nn.softmax(logits[0, 0, :2]))
+    y = np.array([[1, 0], [0, 1]], np.float64)
+    expected = np.mean(-np.mean(y * np.log(p) + (1 - y) * np.log(1 - p), axis=-1))
+    assert float(train.segmentation_loss(logits, labels, "bce")) == pytest.approx(expected, rel=1e-5)
+    ce = np.mean(-np.log(np.take_along_axis(p, np.array([[0], [1]]), axis=1)))
+    assert float(train.segmentation_loss(logits, labels, "softmax_ce")) == pytest.approx(ce, rel=1e-5)
+    # the void pixel's huge logit makes no difference
+    changed = logits.at[0, 0, 2].set(jnp.array([-50.0, 50.0]))
+    assert float(train.segmentation_loss(changed, labels)) == pytest.approx(expected, rel=1e-5)
+
+
+def test_a_few_steps_lower_the_loss(tmp_path):
+    images, labels = tiny_dataset()
+    config = TrainConfig(epochs=10, samples_per_epoch=12, batch_size=4, learning_rate=1e-3,
+                         augment=False, checkpoint_every=1000)
+    state = train.create_train_state(ModelConfig(size=SIZE), config)
+    step = train.make_train_step(ModelConfig(size=SIZE), config)
+    batches = random_batches(images, labels, 4, 0, prefetch=0)
+    losses = []
+    for _ in range(15):
+        state, metrics = step(state, *next(batches))
+        losses.append(float(metrics["loss"]))
+    assert np.mean(losses[-3:]) < 0.7 * np.mean(losses[:3]), losses
+
+
+def test_resume_continues_exactly(tmp_path):
+    images, labels = tiny_dataset()
+    config = TrainConfig(epochs=4, samples_per_epoch=8, batch_size=4, learning_rate=1e-3,
+                         checkpoint_every=0, eval_every=0)  # augmentation on: its keys must resume too
+    whole = run_fit(tmp_path / "whole", images, labels, config)
+    assert int(whole.state.step) == config.total_steps == 8
+    run_fit(tmp_path / "split", images, labels, config, stop_at_step=4)
+    resumed = run_fit(tmp_path / "split", images, labels, config, resume=True)
+    assert int(resumed.state.step) == 8
+    for a, b in zip(jax.tree_util.tree_leaves(whole.state.params),
+                    jax.tree_util.tree_leaves(resumed.state.params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6, rtol=0)
+    for a, b in zip(jax.tree_util.tree_leaves(whole.state.opt_state),
+                    jax.tree_util.tree_leaves(resumed.state.opt_state)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6, rtol=0)
+
+
+def write_folder_dataset(root, n=6, height=48, width=64):
+    (root / "images").mkdir(parents=True)
+    (root / "masks").mkdir()
+    rng = np.random.default_rng(3)
+    for i in range(n):
+        frame = rng.integers(0, 90, (height, width, 3)).astype(np.uint8)
+        mask = np.zeros((height, width), np.uint8)
+        row = int(rng.integers(height // 2, height - 4))
+        frame[row:] = rng.integers(160, 255, (height - row, width, 3))
+        mask[row:] = 255
+        cv2.imwrite(str(root / "images" / f"f{i}.png"), frame)
+        cv2.imwrite(str(root / "masks" / f"f{i}.png"), mask)
+
+
+def test_cli_train_then_eval_json(tmp_path, capsys):
+    data = tmp_path / "data"
+    write_folder_dataset(data)
+    out = tmp_path / "run"
+    rc = main(["train", "--data", f"folder:{data}", "--out", str(out), "--epochs", "2",
+               "--samples-per-epoch", "4", "--batch-size", "2", "--size", str(SIZE)])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["steps"] == 4
+    assert (out / checkpoint.BEST).is_dir() and (out / "metrics.jsonl").is_file()
+    assert list((out / "tensorboard").iterdir())
+    rc = main(["eval", "--checkpoint", str(out), "--data", f"folder:{data}", "--json"])
+    assert rc == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) == {"miou", "iou_free", "iou_obstacle", "pixel_acc", "precision_free",
+                           "recall_free", "n_images"}
+    assert result["n_images"] == 6
+    assert all(0.0 <= result[k] <= 1.0 for k in result if k != "n_images")
+    # a second, non-resume run into the same folder refuses instead of mixing runs
+    rc = main(["train", "--data", f"folder:{data}", "--out", str(out), "--epochs", "2",
+               "--samples-per-epoch", "4", "--batch-size", "2", "--size", str(SIZE)])
+    assert rc == 2
+    assert "--resume" in capsys.readouterr().err
