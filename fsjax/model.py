@@ -20,6 +20,7 @@ Parameter names are stable (``backbone/block_3/depthwise/conv/kernel`` ...) beca
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable, Sequence
 
 import flax.linen as nn
@@ -75,6 +76,34 @@ def _dtype(config: ModelConfig):
     return jnp.bfloat16 if config.dtype == "bfloat16" else jnp.float32
 
 
+class Conv(nn.Module):
+    """Dense "SAME" convolution with optional bias; parameters as Flax's ``nn.Conv``
+    (``kernel (kh, kw, C_in, features)``, ``bias``), which it equals.
+
+    ``fast`` uses :func:`fsjax.ops.conv` (same values, faster gradients on CPU).
+    """
+
+    features: int
+    kernel_size: int = 1
+    stride: int = 1
+    dilation: int = 1
+    use_bias: bool = True
+    fast: bool = True
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        k = self.kernel_size
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features),
+                            jnp.float32)
+        x = x.astype(self.dtype)
+        conv = ops.conv if self.fast else ops.conv_reference
+        y = conv(x, kernel.astype(self.dtype), self.stride, self.dilation)
+        if self.use_bias:
+            y = y + self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32).astype(self.dtype)
+        return y
+
+
 class DepthwiseConv(nn.Module):
     """3x3 depthwise convolution, "SAME" padding, no bias; kernel ``(3, 3, 1, C)``."""
 
@@ -113,8 +142,8 @@ class ConvBN(nn.Module):
         if self.depthwise:
             x = DepthwiseConv(self.stride, self.kernel_size, self.config.fast_ops, dtype, name="conv")(x)
         else:
-            x = nn.Conv(self.features, (self.kernel_size, self.kernel_size), (self.stride, self.stride),
-                        padding="SAME", use_bias=False, dtype=dtype, name="conv")(x)
+            x = Conv(self.features, self.kernel_size, self.stride, use_bias=False, fast=self.config.fast_ops,
+                     dtype=dtype, name="conv")(x)
         x = nn.BatchNorm(use_running_average=not train, momentum=BN_MOMENTUM, epsilon=BN_EPSILON,
                          dtype=dtype, name="bn")(x)
         return ops.relu6(x, self.config.relu6_as_relu) if self.activation else x
@@ -175,7 +204,7 @@ class MobileNetV2Classifier(nn.Module):
         x = MobileNetV2Features(17, self.config, name="backbone")(x, train)
         x = ConvBN(1280, 1, config=self.config, name="head_conv")(x, train)
         x = jnp.mean(x, axis=(1, 2), keepdims=True)
-        x = nn.Conv(self.num_classes, (1, 1), dtype=_dtype(self.config), name="logits")(x)
+        x = Conv(self.num_classes, 1, fast=self.config.fast_ops, dtype=_dtype(self.config), name="logits")(x)
         return x[:, 0, 0, :].astype(jnp.float32)
 
 
@@ -185,29 +214,37 @@ class AtrousPyramid(nn.Module):
 
     features: int = 256
     rates: Sequence[int] = (1, 2, 4)
+    fast: bool = True
     dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x):
-        branches = [nn.relu(nn.Conv(self.features, (1, 1), dtype=self.dtype, name="branch_1x1")(x))]
+        conv = functools.partial(Conv, self.features, fast=self.fast, dtype=self.dtype)
+        branches = [nn.relu(conv(1, name="branch_1x1")(x))]
         for rate in self.rates:
-            branches.append(nn.relu(nn.Conv(self.features, (3, 3), kernel_dilation=(rate, rate),
-                                            padding="SAME", dtype=self.dtype,
-                                            name=f"branch_d{rate}")(x)))
+            branches.append(nn.relu(conv(3, dilation=rate, name=f"branch_d{rate}")(x)))
         x = jnp.concatenate(branches, axis=-1)
-        return nn.relu(nn.Conv(self.features, (1, 1), dtype=self.dtype, name="fuse")(x))
+        return nn.relu(conv(1, name="fuse")(x))
 
 
 class Upsample4(nn.Module):
-    """Transposed convolution, kernel 8x8, stride 4, initialised to bilinear upsampling."""
+    """Transposed convolution, kernel 8x8, stride 4, "SAME", initialised to bilinear upsampling.
+
+    ``(B, H, W, C) -> (B, 4H, 4W, features)``; parameters ``kernel (8, 8, C, features)`` and
+    ``bias``, laid out as Flax's ``nn.ConvTranspose`` (which it equals).
+    """
 
     features: int
+    fast: bool = True
     dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x):
-        return nn.ConvTranspose(self.features, (8, 8), (4, 4), padding="SAME",
-                                kernel_init=bilinear_init, dtype=self.dtype, name="deconv")(x)
+        kernel = self.param("kernel", bilinear_init, (8, 8, x.shape[-1], self.features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        x = x.astype(self.dtype)
+        upsample = ops.conv_transpose if self.fast else ops.conv_transpose_reference
+        return upsample(x, kernel.astype(self.dtype), 4) + bias.astype(self.dtype)
 
 
 class FreespaceNet(nn.Module):
@@ -229,17 +266,17 @@ class FreespaceNet(nn.Module):
         x = InvertedResidual(6, 160, 1, cfg, name="head_block_1")(x, train)
         x = ConvBN(256, 1, config=cfg, name="head_conv")(x, train)
         if cfg.pyramid:
-            x = AtrousPyramid(dtype=dtype, name="pyramid")(x)
-        x = Upsample4(256, dtype, name="upsample_features")(x)
+            x = AtrousPyramid(fast=cfg.fast_ops, dtype=dtype, name="pyramid")(x)
+        x = Upsample4(256, cfg.fast_ops, dtype, name="upsample_features")(x)
         if cfg.aux:
             if aux is None:
                 raise ValueError("FreespaceNet: config.aux is on, so the aux input is required")
-            a = nn.relu(nn.Conv(128, (3, 3), (2, 2), padding="SAME", dtype=dtype, name="aux_conv")(aux))
-            a = nn.relu(nn.Conv(128, (1, 1), dtype=dtype, name="aux_project")(a))
+            a = nn.relu(Conv(128, 3, 2, fast=cfg.fast_ops, dtype=dtype, name="aux_conv")(aux))
+            a = nn.relu(Conv(128, 1, fast=cfg.fast_ops, dtype=dtype, name="aux_project")(a))
             x = jnp.concatenate([x, a.astype(x.dtype)], axis=-1)
-        x = nn.relu(nn.Conv(256, (3, 3), padding="SAME", dtype=dtype, name="decoder_conv")(x))
-        x = nn.Conv(2, (1, 1), dtype=dtype, name="classifier")(x)
-        x = Upsample4(2, dtype, name="upsample_logits")(x)
+        x = nn.relu(Conv(256, 3, fast=cfg.fast_ops, dtype=dtype, name="decoder_conv")(x))
+        x = Conv(2, 1, fast=cfg.fast_ops, dtype=dtype, name="classifier")(x)
+        x = Upsample4(2, cfg.fast_ops, dtype, name="upsample_logits")(x)
         return x.astype(jnp.float32)
 
 
@@ -301,12 +338,10 @@ def count_flops(config: ModelConfig) -> int:
         if context.method_name != "__call__":
             return out
         x = args[0]
-        if isinstance(module, nn.ConvTranspose):
-            kh, kw = module.kernel_size
-            counter.macs += int(np.prod(x.shape[:-1])) * kh * kw * x.shape[-1] * module.features
-        elif isinstance(module, nn.Conv):
-            kh, kw = module.kernel_size
-            counter.macs += int(np.prod(out.shape)) * kh * kw * x.shape[-1]
+        if isinstance(module, Upsample4):
+            counter.macs += int(np.prod(x.shape[:-1])) * 8 * 8 * x.shape[-1] * module.features
+        elif isinstance(module, Conv):
+            counter.macs += int(np.prod(out.shape)) * module.kernel_size ** 2 * x.shape[-1]
         elif isinstance(module, DepthwiseConv):
             counter.macs += int(np.prod(out.shape)) * module.kernel_size ** 2
         return out

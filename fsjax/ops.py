@@ -8,6 +8,8 @@ The model uses the fast versions when ``ModelConfig.fast_ops`` is true (the defa
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -32,6 +34,30 @@ def same_padding(size: int, kernel: int, stride: int, dilation: int = 1) -> tupl
     return total // 2, total - total // 2
 
 
+Padding = tuple  # ((top, bottom), (left, right)); None means "SAME"
+
+
+def _pads(shape, kh: int, kw: int, stride: int, dilation: int, padding: Padding | None) -> Padding:
+    if padding is not None:
+        return tuple(tuple(p) for p in padding)
+    return same_padding(shape[1], kh, stride, dilation), same_padding(shape[2], kw, stride, dilation)
+
+
+def _windows(x: jax.Array, kh: int, kw: int, stride: int, dilation: int,
+             padding: Padding | None = None) -> list[jax.Array]:
+    """The ``kh*kw`` shifted, strided views of the padded ``(B,H,W,C)`` input that a
+    convolution multiplies by each kernel tap (row-major), each ``(B, H_out, W_out, C)``."""
+    (top, bottom), (left, right) = _pads(x.shape, kh, kw, stride, dilation, padding)
+    padded = jnp.pad(x, ((0, 0), (top, bottom), (left, right), (0, 0)))
+    out_h = (padded.shape[1] - (kh - 1) * dilation - 1) // stride + 1
+    out_w = (padded.shape[2] - (kw - 1) * dilation - 1) // stride + 1
+    return [lax.slice(padded, (0, i * dilation, j * dilation, 0),
+                      (padded.shape[0], i * dilation + (out_h - 1) * stride + 1,
+                       j * dilation + (out_w - 1) * stride + 1, padded.shape[3]),
+                      (1, stride, stride, 1))
+            for i in range(kh) for j in range(kw)]
+
+
 def depthwise_conv_reference(x: jax.Array, kernel: jax.Array, stride: int = 1,
                              dilation: int = 1) -> jax.Array:
     """Depthwise convolution with "SAME" padding, as one grouped ``lax`` convolution.
@@ -43,11 +69,44 @@ def depthwise_conv_reference(x: jax.Array, kernel: jax.Array, stride: int = 1,
       ``(B, ceil(H/stride), ceil(W/stride), C)``.
     """
     kh, kw = kernel.shape[:2]
-    pads = [same_padding(x.shape[1], kh, stride, dilation), same_padding(x.shape[2], kw, stride, dilation)]
     return lax.conv_general_dilated(
-        x, kernel.astype(x.dtype), window_strides=(stride, stride), padding=pads,
-        rhs_dilation=(dilation, dilation), dimension_numbers=("NHWC", "HWIO", "NHWC"),
-        feature_group_count=x.shape[-1])
+        x, kernel.astype(x.dtype), window_strides=(stride, stride),
+        padding=_pads(x.shape, kh, kw, stride, dilation, None), rhs_dilation=(dilation, dilation),
+        dimension_numbers=("NHWC", "HWIO", "NHWC"), feature_group_count=x.shape[-1])
+
+
+def _depthwise_shifted(x: jax.Array, kernel: jax.Array, stride: int, dilation: int) -> jax.Array:
+    kh, kw = kernel.shape[:2]
+    weights = kernel.astype(x.dtype).reshape(kh * kw, -1)
+    windows = _windows(x, kh, kw, stride, dilation)
+    total = windows[0] * weights[0]
+    for window, weight in zip(windows[1:], weights[1:]):
+        total = total + window * weight
+    return total
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _depthwise_stride1(x, kernel, dilation):
+    return _depthwise_shifted(x, kernel, 1, dilation)
+
+
+def _depthwise_stride1_fwd(x, kernel, dilation):
+    return _depthwise_shifted(x, kernel, 1, dilation), (x, kernel)
+
+
+def _depthwise_stride1_bwd(dilation, residuals, grad):
+    x, kernel = residuals
+    kh, kw = kernel.shape[:2]
+    # At stride 1 with odd kernels the input gradient is the same depthwise convolution of
+    # the output gradient with the kernel flipped; the kernel gradient is one weighted sum
+    # per tap. Autodiff of the shifted slices instead pads and adds a full-size tensor per tap.
+    grad_x = _depthwise_shifted(grad, kernel[::-1, ::-1], 1, dilation)
+    windows = _windows(x, kh, kw, 1, dilation)
+    grad_kernel = jnp.stack([jnp.sum(window * grad, axis=(0, 1, 2)) for window in windows])
+    return grad_x, grad_kernel.reshape(kernel.shape).astype(kernel.dtype)
+
+
+_depthwise_stride1.defvjp(_depthwise_stride1_fwd, _depthwise_stride1_bwd)
 
 
 def depthwise_conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1) -> jax.Array:
@@ -55,6 +114,7 @@ def depthwise_conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: i
 
     XLA:CPU lowers grouped convolutions to a slow generic loop; a sum of strided slices
     times a per-channel weight vectorises over channels instead (tens of times faster).
+    At stride 1 (odd kernels) the gradients are written the same way (``_depthwise_stride1_bwd``).
 
     Args:
       x: ``(B, H, W, C)``.
@@ -62,21 +122,140 @@ def depthwise_conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: i
     Returns:
       ``(B, ceil(H/stride), ceil(W/stride), C)``.
     """
+    kernel = kernel.astype(x.dtype)
+    if stride == 1 and kernel.shape[0] % 2 == 1 and kernel.shape[1] % 2 == 1:
+        return _depthwise_stride1(x, kernel, dilation)
+    return _depthwise_shifted(x, kernel, stride, dilation)
+
+
+def conv_reference(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
+                   padding: Padding | None = None) -> jax.Array:
+    """Dense convolution (``lax.conv_general_dilated``), HWIO kernel, "SAME" padding unless
+    explicit ``((top, bottom), (left, right))`` padding is given."""
     kh, kw = kernel.shape[:2]
-    _, h, w, _ = x.shape
-    (top, bottom), (left, right) = (same_padding(h, kh, stride, dilation),
-                                    same_padding(w, kw, stride, dilation))
-    padded = jnp.pad(x, ((0, 0), (top, bottom), (left, right), (0, 0)))
-    out_h, out_w = -(-h // stride), -(-w // stride)
-    weights = kernel.astype(x.dtype)
-    total = None
-    for i in range(kh):
-        for j in range(kw):
-            window = lax.slice(
-                padded, (0, i * dilation, j * dilation, 0),
-                (padded.shape[0], i * dilation + (out_h - 1) * stride + 1,
-                 j * dilation + (out_w - 1) * stride + 1, padded.shape[3]),
-                (1, stride, stride, 1))
-            term = window * weights[i, j, 0]
-            total = term if total is None else total + term
-    return total
+    return lax.conv_general_dilated(x, kernel.astype(x.dtype), (stride, stride),
+                                    _pads(x.shape, kh, kw, stride, dilation, padding),
+                                    rhs_dilation=(dilation, dilation),
+                                    dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4))
+def _conv(x, kernel, stride, dilation, padding):
+    return conv_reference(x, kernel, stride, dilation, padding)
+
+
+def _conv_fwd(x, kernel, stride, dilation, padding):
+    return conv_reference(x, kernel, stride, dilation, padding), (x, kernel)
+
+
+def _conv_bwd(stride, dilation, padding, residuals, grad):
+    x, kernel = residuals
+    _, input_vjp = jax.vjp(lambda x: conv_reference(x, kernel, stride, dilation, padding), x)
+    (grad_x,) = input_vjp(grad)
+    kh, kw, c_in, c_out = kernel.shape
+    # The kernel gradient as one matrix product of the im2col matrix with the output
+    # gradient: XLA:CPU runs it ~2x faster than its own backprop-filter convolution.
+    cols = jnp.concatenate(_windows(x, kh, kw, stride, dilation, padding), axis=-1)
+    cols = cols.reshape(-1, kh * kw * c_in)
+    grad_kernel = (cols.T @ grad.reshape(-1, c_out).astype(cols.dtype)).reshape(kernel.shape)
+    return grad_x, grad_kernel.astype(kernel.dtype)
+
+
+_conv.defvjp(_conv_fwd, _conv_bwd)
+
+
+def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
+         padding: Padding | None = None) -> jax.Array:
+    """Dense convolution; equals :func:`conv_reference`, values and gradients.
+
+    The forward pass is XLA's own convolution; the backward pass computes the kernel
+    gradient as an im2col matrix product (see ``_conv_bwd``).
+
+    Args:
+      x: ``(B, H, W, C_in)``.
+      kernel: ``(kh, kw, C_in, C_out)``.
+      padding: ``((top, bottom), (left, right))``; None = "SAME".
+    Returns:
+      ``(B, H_out, W_out, C_out)``; ``ceil(H/stride)`` for "SAME".
+    """
+    padding = None if padding is None else tuple(tuple(p) for p in padding)
+    return _conv(x, kernel.astype(x.dtype), stride, dilation, padding)
+
+
+def conv_transpose_reference(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
+    """Transposed convolution with "SAME" padding, as Flax's ``nn.ConvTranspose`` computes it.
+
+    Args:
+      x: ``(B, H, W, C_in)``.
+      kernel: ``(k, k, C_in, C_out)`` (not flipped: ``transpose_kernel=False``).
+    Returns:
+      ``(B, H*stride, W*stride, C_out)``.
+    """
+    return lax.conv_transpose(x, kernel.astype(x.dtype), (stride, stride), "SAME",
+                              dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
+def _transpose_same_pad_before(kernel: int, stride: int) -> int:
+    # lax.conv_transpose's "SAME" rule: padding before the stride-dilated input
+    pad_len = kernel + stride - 2
+    return kernel - 1 if stride > kernel - 1 else -(-pad_len // 2)
+
+
+def phase_groups(kernel: int, stride: int) -> list[tuple[list[int], list[int], list[int]]]:
+    """How a transposed convolution splits into ordinary ones, along one axis.
+
+    Output pixel ``o = stride*m + r`` (phase ``r``) is ``sum_d x[m + d] * w[stride*d + pad - r]``
+    over the input offsets ``d`` whose tap exists. Phases with the same offsets form a
+    group, computed by one small convolution.
+
+    Returns:
+      ``[(phases, offsets, taps)]`` per group, in phase order; ``taps[p][j]`` is the kernel
+      index for phase ``phases[p]`` and offset ``offsets[j]``.
+    """
+    pad = _transpose_same_pad_before(kernel, stride)
+    groups = []
+    for r in range(stride):
+        offsets = [d for d in range(-kernel, kernel + 1) if 0 <= stride * d + pad - r < kernel]
+        taps = [stride * d + pad - r for d in offsets]
+        if groups and groups[-1][1] == offsets:
+            groups[-1][0].append(r)
+            groups[-1][2].append(taps)
+        else:
+            groups.append(([r], offsets, [taps]))
+    return groups
+
+
+def conv_transpose(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
+    """Transposed convolution as sub-pixel convolutions; equals :func:`conv_transpose_reference`.
+
+    XLA:CPU runs a strided transposed convolution as a convolution over the input with
+    ``stride - 1`` zeros between pixels: mostly multiplications by zero, and very slow to
+    differentiate. Here each group of output phases (see :func:`phase_groups`) is one dense
+    stride-1 convolution of the input whose output channels are the phases; a
+    depth-to-space reshuffle interleaves them. Same multiply-adds as the real taps, no zeros.
+
+    Args:
+      x: ``(B, H, W, C_in)``.
+      kernel: ``(k, k, C_in, C_out)``.
+    Returns:
+      ``(B, H*stride, W*stride, C_out)``.
+    """
+    b, h, w, _ = x.shape
+    c_out = kernel.shape[-1]
+    kernel = kernel.astype(x.dtype)
+    groups = phase_groups(kernel.shape[0], stride)
+    rows = []
+    for phases_y, offsets_y, taps_y in groups:
+        cols = []
+        for phases_x, offsets_x, taps_x in groups:
+            # (len(offsets_y), len(offsets_x), C_in, len(phases_y) * len(phases_x) * C_out)
+            sub = jnp.stack([jnp.stack([
+                jnp.concatenate([kernel[taps_y[py][i], taps_x[px][j]]
+                                 for py in range(len(phases_y)) for px in range(len(phases_x))], axis=-1)
+                for j in range(len(offsets_x))]) for i in range(len(offsets_y))])
+            padding = ((-offsets_y[0], offsets_y[-1]), (-offsets_x[0], offsets_x[-1]))
+            y = conv(x, sub, padding=padding)
+            cols.append(y.reshape(b, h, w, len(phases_y), len(phases_x), c_out))
+        rows.append(jnp.concatenate(cols, axis=4))
+    y = jnp.concatenate(rows, axis=3)  # (B, H, W, stride, stride, C_out)
+    return y.transpose(0, 1, 3, 2, 4, 5).reshape(b, h * stride, w * stride, c_out)

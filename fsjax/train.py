@@ -118,10 +118,14 @@ def make_train_step(model_config: ModelConfig, train_config: TrainConfig,
 
         (loss, updates), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         new_state = state.apply_gradients(grads=grads, batch_stats=updates["batch_stats"])
-        metrics = {"loss": loss, "lr": schedule(state.step), "grad_norm": optax.global_norm(grads)}
+        metrics = {"loss": loss, "lr": schedule(state.step), "grad_norm": _global_norm(grads)}
         return new_state, metrics
 
     return jax.jit(step_fn, donate_argnums=(0,))
+
+
+def _global_norm(tree) -> jax.Array:
+    return jnp.sqrt(sum(jnp.sum(jnp.square(leaf)) for leaf in jax.tree_util.tree_leaves(tree)))
 
 
 def state_tree(state: TrainState) -> dict:
@@ -195,28 +199,32 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
         checkpoint.save(last, step, state_tree(state), record)
 
     iterator = batches(start)
-    for step in range(start, total):
-        images, labels = next(iterator)
-        state, metrics = step_fn(state, images, labels)
-        done = step + 1
-        values = {k: float(v) for k, v in metrics.items()}
-        if not math.isfinite(values["loss"]):
-            raise FsjaxError(f"step {done}: the loss became {values['loss']}; training stopped, "
-                             f"the last good checkpoint in {out_dir / checkpoint.LAST} is kept")
-        if on_step is not None:
-            on_step(done, values)
-        epoch_end = done % spe == 0
-        val_metrics = None
-        if epoch_end and val is not None and train_config.eval_every and (done // spe) % train_config.eval_every == 0:
-            val_metrics = evaluate.evaluate(model, {"params": state.params, "batch_stats": state.batch_stats},
-                                            val[0], val[1], batch_size=min(8, train_config.batch_size),
-                                            confusion_fn=confusion_fn)
-            history.append(dict(step=done, epoch=done // spe, **val_metrics))
-            if on_epoch is not None:
-                on_epoch(done // spe, val_metrics)
-        periodic = train_config.checkpoint_every and done % train_config.checkpoint_every == 0
-        if periodic or (epoch_end and not train_config.checkpoint_every) or done == total or val_metrics:
-            save(done, val_metrics)
+    try:
+        for step in range(start, total):
+            images, labels = next(iterator)
+            state, metrics = step_fn(state, images, labels)
+            done = step + 1
+            values = {k: float(v) for k, v in metrics.items()}
+            if not math.isfinite(values["loss"]):
+                raise FsjaxError(f"step {done}: the loss became {values['loss']}; training stopped, "
+                                 f"the last good checkpoint in {out_dir / checkpoint.LAST} is kept")
+            if on_step is not None:
+                on_step(done, values)
+            epoch_end = done % spe == 0
+            val_metrics = None
+            if epoch_end and val is not None and train_config.eval_every and (done // spe) % train_config.eval_every == 0:
+                val_metrics = evaluate.evaluate(model, {"params": state.params, "batch_stats": state.batch_stats},
+                                                val[0], val[1], batch_size=min(8, train_config.batch_size),
+                                                confusion_fn=confusion_fn)
+                history.append(dict(step=done, epoch=done // spe, **val_metrics))
+                if on_epoch is not None:
+                    on_epoch(done // spe, val_metrics)
+            periodic = train_config.checkpoint_every and done % train_config.checkpoint_every == 0
+            if periodic or (epoch_end and not train_config.checkpoint_every) or done == total or val_metrics:
+                save(done, val_metrics)
+    finally:
+        if hasattr(iterator, "close"):
+            iterator.close()  # stop the prefetch thread before the interpreter exits
     last.close()
     best.close()
     return FitResult(state=state, history=history, best_miou=best_miou)

@@ -1,6 +1,7 @@
 """Each fast formulation in fsjax.ops equals its plain twin within 1e-4."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -30,3 +31,63 @@ def test_relu6_rewrite_equals_clip():
     x = np.linspace(-10, 10, 401, dtype=np.float32)
     np.testing.assert_allclose(ops.relu6(x, as_relu=True), np.clip(x, 0, 6), atol=1e-6)
     np.testing.assert_array_equal(ops.relu6(x), np.clip(x, 0, 6))
+
+
+@pytest.mark.parametrize("shape,k,stride", [((2, 5, 7, 3), 8, 4), ((1, 6, 6, 4), 4, 2), ((1, 4, 4, 2), 3, 2)])
+def test_subpixel_conv_transpose_equals_transposed_conv(shape, k, stride):
+    kx, kk = jax.random.split(jax.random.PRNGKey(1))
+    x = jax.random.normal(kx, shape)
+    kernel = jax.random.normal(kk, (k, k, shape[-1], 5))
+    fast = ops.conv_transpose(x, kernel, stride)
+    plain = ops.conv_transpose_reference(x, kernel, stride)
+    assert fast.shape == plain.shape == (shape[0], shape[1] * stride, shape[2] * stride, 5)
+    np.testing.assert_allclose(fast, plain, atol=1e-4, rtol=1e-4)
+
+
+def test_subpixel_conv_transpose_gradients_equal():
+    x = jax.random.normal(jax.random.PRNGKey(2), (1, 4, 4, 3))
+    kernel = jax.random.normal(jax.random.PRNGKey(3), (8, 8, 3, 2))
+    target = jax.random.normal(jax.random.PRNGKey(4), (1, 16, 16, 2))
+
+    def loss(fn):
+        return lambda x, k: jnp.sum((fn(x, k, 4) - target) ** 2)
+
+    fast = jax.grad(loss(ops.conv_transpose), argnums=(0, 1))(x, kernel)
+    plain = jax.grad(loss(ops.conv_transpose_reference), argnums=(0, 1))(x, kernel)
+    for a, b in zip(fast, plain):
+        np.testing.assert_allclose(a, b, atol=1e-3, rtol=1e-4)
+
+
+@pytest.mark.parametrize("shape,k,stride,dilation", [
+    ((2, 9, 9, 5), 3, 1, 1), ((1, 10, 10, 3), 3, 2, 1), ((1, 12, 12, 4), 3, 1, 4), ((2, 6, 6, 7), 1, 1, 1)])
+def test_conv_values_and_gradients_equal_lax(shape, k, stride, dilation):
+    kx, kk, kt = jax.random.split(jax.random.PRNGKey(5), 3)
+    x = jax.random.normal(kx, shape)
+    kernel = jax.random.normal(kk, (k, k, shape[-1], 6))
+    np.testing.assert_allclose(ops.conv(x, kernel, stride, dilation),
+                               ops.conv_reference(x, kernel, stride, dilation), atol=1e-4, rtol=1e-4)
+    out_shape = ops.conv_reference(x, kernel, stride, dilation).shape
+    target = jax.random.normal(kt, out_shape)
+
+    def loss(fn):
+        return lambda x, w: jnp.sum((fn(x, w, stride, dilation) - target) ** 2)
+
+    fast = jax.jit(jax.grad(loss(ops.conv), argnums=(0, 1)))(x, kernel)
+    plain = jax.grad(loss(ops.conv_reference), argnums=(0, 1))(x, kernel)
+    for a, b in zip(fast, plain):
+        np.testing.assert_allclose(a, b, atol=1e-3, rtol=1e-4)
+
+
+@pytest.mark.parametrize("stride,dilation", [(1, 1), (1, 2), (2, 1)])
+def test_depthwise_conv_gradients_equal_grouped_conv(stride, dilation):
+    x = jax.random.normal(jax.random.PRNGKey(6), (2, 10, 10, 4))
+    kernel = jax.random.normal(jax.random.PRNGKey(7), (3, 3, 1, 4))
+    target = jax.random.normal(jax.random.PRNGKey(8), ops.depthwise_conv_reference(x, kernel, stride, dilation).shape)
+
+    def loss(fn):
+        return lambda x, k: jnp.sum((fn(x, k, stride, dilation) - target) ** 2)
+
+    fast = jax.jit(jax.grad(loss(ops.depthwise_conv), argnums=(0, 1)))(x, kernel)
+    plain = jax.grad(loss(ops.depthwise_conv_reference), argnums=(0, 1))(x, kernel)
+    for a, b in zip(fast, plain):
+        np.testing.assert_allclose(a, b, atol=1e-3, rtol=1e-4)
