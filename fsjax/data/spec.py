@@ -3,7 +3,10 @@
 * ``folder:PATH`` - ``PATH/images`` + ``PATH/masks`` (see :mod:`fsjax.data.folder`).
 * ``camvid:PATH`` - SegNet-layout CamVid, free space = Road; ``camvid:PATH?free=3,4`` lists
   the free classes (here Road and Pavement).
-* ``synthetic[:...]`` - reserved for the synthetic-scene generator (not available yet).
+* ``synthetic`` - procedural scenes rendered on the fly (:mod:`fsjax.data.synthetic`);
+  ``synthetic:?seed=1&n=200&width=480&height=360&blur=1``: ``n`` frames per split (default
+  64 train, 16 val/test), each split drawn from its own seeds; ``blur=1`` adds motion blur,
+  ``fixed_camera=1`` uses the default camera for every frame.
 
 Options follow a ``?`` as ``key=value`` pairs joined by ``&``. A new scheme is one entry in
 ``LOADERS``: a function ``(location, options, split) -> Dataset``.
@@ -37,7 +40,29 @@ def _camvid(location: str, options: Mapping[str, str], split: str) -> Dataset:
 
 
 def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset:
-    raise FsjaxError("synthetic dataset not available yet; use folder:PATH or camvid:PATH")
+    # Imported here: the renderer pulls in fsjax.geometry, which the file readers do not need.
+    from fsjax.data.synthetic import load_synthetic
+
+    known = ("seed", "n", "width", "height", "blur", "fixed_camera")
+    _check_options("synthetic", options, known)
+    if location:
+        raise FsjaxError(f"synthetic: takes no path, only options, e.g. "
+                         f"synthetic:?seed=1&n=200&width=480&height=360; got {location!r}")
+    values = {}
+    for key, minimum in (("seed", 0), ("n", 1), ("width", 8), ("height", 8), ("blur", 0),
+                         ("fixed_camera", 0)):
+        if key in options:
+            try:
+                values[key] = int(options[key])
+            except ValueError:
+                values[key] = None
+            if values[key] is None or values[key] < minimum:
+                raise FsjaxError(f"synthetic: option '{key}={options[key]}' must be an integer "
+                                 f">= {minimum}")
+    return load_synthetic(split, seed=values.get("seed", 0), n=values.get("n"),
+                          width=values.get("width", 480), height=values.get("height", 360),
+                          motion_blur=bool(values.get("blur", 0)),
+                          fixed_camera=bool(values.get("fixed_camera", 0)))
 
 
 LOADERS: dict[str, Callable[[str, Mapping[str, str], str], Dataset]] = {
@@ -45,7 +70,7 @@ LOADERS: dict[str, Callable[[str, Mapping[str, str], str], Dataset]] = {
     "camvid": _camvid,
     "synthetic": _synthetic,
 }
-USAGE = "folder:PATH, camvid:PATH[?free=3,4], synthetic"
+USAGE = "folder:PATH, camvid:PATH[?free=3,4], synthetic[:?seed=S&n=N&width=W&height=H]"
 
 
 def load_dataset(spec: str, split: str = "train") -> Dataset:
