@@ -3,48 +3,151 @@
 A run directory holds ``checkpoints/`` (the last K, saved every N steps and at the end) and
 ``best/`` (the one with the best validation mIoU). Orbax writes each checkpoint to a
 temporary folder and renames it when complete, so a process killed mid-write leaves the
-previous checkpoints intact. Every checkpoint stores, beside the arrays, a JSON ``meta``
-item with the model and training configs, the step and the best mIoU so far: later commands
-need only ``--checkpoint DIR``.
+previous checkpoints intact: an unfinished step stays a ``N.orbax-checkpoint-tmp`` folder,
+which step listings ignore and the next save of step N replaces. Every checkpoint stores,
+beside the arrays, a JSON ``meta`` item with the model and training configs, the step and
+the best mIoU so far: later commands need only ``--checkpoint DIR``.
+
+Failures surface as :class:`FsjaxError` naming the folder: a damaged checkpoint, one made
+with another configuration (:func:`check_resume`), a write that fails (a full disk).
+For tests, ``FSJAX_TEST_KILL_IN_SAVE=N`` makes the process ``SIGKILL`` itself while saving
+step N, after every item is written and before the step is committed (renamed).
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import os
+import re
+import shutil
+import signal
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from fsjax.config import ModelConfig, from_dict
+from fsjax.config import ModelConfig, TrainConfig, from_dict, to_dict
 from fsjax.errors import FsjaxError
 
 LAST = "checkpoints"
 BEST = "best"
+KILL_IN_SAVE_ENV = "FSJAX_TEST_KILL_IN_SAVE"
+# Train-config fields that do not change the trained parameters: resuming may change them.
+RESUMABLE_CHANGES = ("checkpoint_every", "keep", "eval_every")
+SPACE_MARGIN = 1 << 20  # bytes beyond the arrays: metadata, the meta item
+
+
+class _QuietReadOnly(logging.Filter):
+    """Drops orbax's warning that a read-only manager is read-only (noise on every eval)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Given directory is read only")
+
+
+logging.getLogger("absl").addFilter(_QuietReadOnly())
+
+
+class _KillBeforeCommit(ocp.path.atomicity.AtomicRenameTemporaryPath):
+    """Orbax's atomic-rename temporary folder, killing the process just before the rename
+    of the step named by ``$FSJAX_TEST_KILL_IN_SAVE`` (a test hook for crash safety)."""
+
+    async def finalize(self, *args, **kwargs):
+        if self.get_final().name == os.environ.get(KILL_IN_SAVE_ENV):
+            os.kill(os.getpid(), signal.SIGKILL)
+        return await super().finalize(*args, **kwargs)
 
 
 def manager(directory: Path, keep: int, read_only: bool = False) -> ocp.CheckpointManager:
     """A checkpoint manager over ``directory`` keeping the newest ``keep`` steps."""
-    options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=not read_only, read_only=read_only,
-                                           enable_async_checkpointing=False)
+    # read-only: the values orbax would force anyway, so it does not warn about each one
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=None if read_only else keep, create=not read_only, read_only=read_only,
+        save_interval_steps=0 if read_only else 1, enable_async_checkpointing=False,
+        temporary_path_class=_KillBeforeCommit if os.environ.get(KILL_IN_SAVE_ENV) else None)
     return ocp.CheckpointManager(Path(directory).resolve(), options=options, item_names=("state", "meta"))
 
 
 def save(mngr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
-    """Save a pytree ``state`` and a JSON-serialisable ``meta`` dict as checkpoint ``step``."""
-    mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
-                                            meta=ocp.args.JsonSave(meta)), force=True)
-    mngr.wait_until_finished()
+    """Save a pytree ``state`` and a JSON-serialisable ``meta`` dict as checkpoint ``step``.
+
+    Raises:
+      FsjaxError: the write failed (full disk, permissions); the earlier steps are kept.
+    """
+    directory = Path(mngr.directory)
+    # Check the space first: a write that runs out of it fails deep in orbax's threads,
+    # which print pages of tracebacks on the way.
+    needed = sum(leaf.nbytes if hasattr(leaf, "nbytes") else np.asarray(leaf).nbytes
+                 for leaf in jax.tree_util.tree_leaves(state))
+    needed = int(needed * 1.05) + SPACE_MARGIN
+    free = shutil.disk_usage(directory).free
+    if free < needed:
+        raise FsjaxError(f"{directory}: not enough free space for checkpoint {step} (needs "
+                         f"{needed / 1e6:.0f} MB, {free / 1e6:.0f} MB free); the earlier "
+                         f"checkpoints there are kept; free some space, then --resume")
+    try:
+        mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+                                                meta=ocp.args.JsonSave(meta)), force=True)
+        mngr.wait_until_finished()
+    except Exception as error:  # orbax wraps I/O errors in several types
+        problem = _io_problem(error)
+        if problem is None:
+            raise
+        raise FsjaxError(f"{directory}: cannot write checkpoint {step} ({problem}); the "
+                         f"earlier checkpoints there are kept") from error
 
 
 def restore(mngr: ocp.CheckpointManager, step: int, target: Any) -> tuple[Any, dict]:
-    """Restore checkpoint ``step`` into the structure (and shapes) of ``target``."""
+    """Restore checkpoint ``step`` into the structure (and shapes) of ``target``.
+
+    Raises:
+      FsjaxError: naming the step folder, when it is damaged or holds other arrays.
+    """
     abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, target)
-    restored = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
-                                                          meta=ocp.args.JsonRestore()))
+    try:
+        restored = mngr.restore(step, args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
+    except Exception as error:  # orbax raises many types for damaged folders
+        raise _damaged(Path(mngr.directory) / str(step), error) from error
     return restored["state"], dict(restored["meta"])
+
+
+def latest_step(directory: Path) -> Optional[int]:
+    """The newest complete step in a manager folder, or None (unfinished saves ignored)."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return None
+    steps = [int(p.name) for p in directory.iterdir() if p.name.isdigit() and p.is_dir()]
+    return max(steps, default=None)
+
+
+def check_resume(directory: Path, model_config: ModelConfig,
+                 train_config: TrainConfig) -> Optional[int]:
+    """Before resuming: the newest complete step of ``directory`` (None: nothing to resume).
+
+    Raises:
+      FsjaxError: the step's meta is unreadable, or it was trained with another model
+        config or another training recipe; the message lists every differing field.
+    """
+    step = latest_step(directory)
+    if step is None:
+        return None
+    where = Path(directory) / str(step)
+    try:
+        meta = read_meta(manager(directory, keep=1_000_000, read_only=True), step)
+    except Exception as error:
+        raise _damaged(where, error) from error
+    differences = _differences("model", meta.get("model_config"), to_dict(model_config),
+                               to_dict(ModelConfig()))
+    differences += _differences("train", meta.get("train_config"), to_dict(train_config),
+                                to_dict(TrainConfig()), ignore=RESUMABLE_CHANGES)
+    if differences:
+        raise FsjaxError(f"{where}: cannot resume, the checkpoint was made with another "
+                         f"configuration: {'; '.join(differences)}; resume with the flags of "
+                         f"that run, or choose another --out")
+    return step
 
 
 def read_meta(mngr: ocp.CheckpointManager, step: int) -> dict:
@@ -63,6 +166,17 @@ def _find(directory: Path) -> tuple[Path, str]:
                      f"steps from `fsjax train --out {directory}`)")
 
 
+def local_target(folder: Path, step: int) -> Any:
+    """The arrays of checkpoint ``step`` in ``folder`` as ShapeDtypeStructs on one local device.
+
+    A checkpoint remembers the devices that saved it; restoring one saved on another device
+    count (a 4-GPU run's, on a laptop) needs such an explicit target.
+    """
+    tree = ocp.StandardCheckpointer().metadata(Path(folder) / str(step) / "state").item_metadata
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.tree_util.tree_map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=device), tree)
+
+
 def load_for_inference(directory: Path) -> tuple[ModelConfig, dict, dict]:
     """``--checkpoint DIR`` -> (model config, ``{'params','batch_stats'}`` variables, meta).
 
@@ -75,12 +189,12 @@ def load_for_inference(directory: Path) -> tuple[ModelConfig, dict, dict]:
     try:
         meta = read_meta(mngr, step)
         model_config = from_dict(ModelConfig, meta["model_config"], where=f"{folder}/{step}/meta")
-        restored = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))
+        restored = mngr.restore(step, args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(local_target(folder, step))))
     except FsjaxError:
         raise
     except Exception as error:  # orbax raises many types for damaged folders
-        raise FsjaxError(f"{folder}/{step}: cannot read checkpoint ({type(error).__name__}: "
-                         f"{str(error).splitlines()[0] if str(error) else 'damaged'})") from error
+        raise _damaged(folder / str(step), error) from error
     state = restored["state"]
     variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
     variables = jax.tree_util.tree_map(np.asarray, variables)
@@ -93,3 +207,41 @@ def write_json(path: Path, value: Any) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(value, indent=2, sort_keys=True))
     tmp.replace(path)
+
+
+def _damaged(where: Path, error: Exception) -> FsjaxError:
+    first = str(error).strip().splitlines()[0] if str(error).strip() else "damaged"
+    return FsjaxError(f"{where}: cannot read checkpoint ({type(error).__name__}: {first[:200]}); "
+                      f"delete that step folder to fall back to an earlier one")
+
+
+def _io_problem(error: BaseException) -> Optional[str]:
+    """What went wrong, when ``error`` (or its cause/context chain) is an I/O failure: an
+    OSError, or a TensorStore error carrying an ``os_error_code``; else None."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, OSError):
+            return error.strerror or str(error)
+        code = re.search(r"os_error_code='?(\d+)", str(error))
+        if code:
+            return os.strerror(int(code.group(1)))
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return None
+
+
+def _differences(kind: str, saved: Any, requested: dict, defaults: dict,
+                 ignore: tuple = ()) -> list[str]:
+    """``"model field 'size': checkpoint 64, requested 32"`` for every field that differs.
+
+    A field the checkpoint lacks (added to the config since) counts as its default value.
+    """
+    if not isinstance(saved, dict):
+        return [f"{kind} config: not stored in the checkpoint"]
+    out = []
+    for name in sorted(requested):
+        before = saved.get(name, defaults.get(name))
+        if name not in ignore and before != requested[name]:
+            out.append(f"{kind} field '{name}': checkpoint {before!r}, requested "
+                       f"{requested[name]!r}")
+    return out

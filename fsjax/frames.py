@@ -153,8 +153,10 @@ def read_image(path: str | Path, max_side: int = DEFAULT_MAX_SIDE) -> np.ndarray
 # --------------------------------------------------------------------------- sources
 
 def source_kind(source: str) -> str:
-    """What ``--input`` names: "image", "folder", "video" or "camera" (a bare integer that is
-    not an existing path). Raises FsjaxError for a missing path or an unknown file type."""
+    """What ``--input`` names: "image", "folder", "video", "camera" (a bare integer that is
+    not an existing path) or "synthetic" (a ``synthetic:?...`` dataset spec). Raises FsjaxError for a missing path or an unknown file type."""
+    if source == "synthetic" or source.startswith("synthetic:"):
+        return "synthetic"
     path = Path(source)
     if path.is_dir():
         return "folder"
@@ -237,6 +239,18 @@ def _file_frames(files: list[Path], max_side: int) -> Iterator[Frame]:
         yield Frame(path.stem, read_image(path, max_side), index * IMAGE_PERIOD_NS)
 
 
+def synthetic_frames(spec: str) -> Iterator[Frame]:
+    """The test split of a ``synthetic:?...`` spec, every scene seen by the default camera
+    (``fixed_camera=1`` is implied: ``fsjax infer`` takes one camera for all frames)."""
+    from fsjax.data.spec import load_dataset
+
+    if "fixed_camera=" not in spec:
+        spec += ("&" if "?" in spec else ":?") + "fixed_camera=1"
+    dataset = load_dataset(spec, "test")
+    for index, (name, image) in enumerate(zip(dataset.names, dataset.frames)):
+        yield Frame(name, np.asarray(image), index * IMAGE_PERIOD_NS)
+
+
 def same_size(frames: Iterator[Frame]) -> Iterator[Frame]:
     """Pass frames through, resizing any whose size differs from the first's to that size."""
     size = None
@@ -255,8 +269,8 @@ def open_frames(source: str, max_side: int = DEFAULT_MAX_SIDE,
     """``--input`` -> (kind, iterator of :class:`Frame`), all frames the size of the first.
 
     Args:
-      source: an image file, a folder of images (sorted by name), a video file, or a camera
-        index such as "0".
+      source: an image file, a folder of images (sorted by name), a video file, a camera
+        index such as "0", or a ``synthetic:?seed=S&n=N`` spec (its test split).
       max_side: longer side of the frames handed out, at most (larger ones are shrunk).
       max_frames: stop after this many frames (None: all; a camera runs until interrupted).
 
@@ -272,6 +286,8 @@ def open_frames(source: str, max_side: int = DEFAULT_MAX_SIDE,
         frames = _file_frames([Path(source)], max_side)
     elif kind == "video":
         frames = video_frames(source, max_side)
+    elif kind == "synthetic":
+        frames = synthetic_frames(source)
     else:
         frames = camera_frames(int(source), max_side)
     frames = same_size(frames)

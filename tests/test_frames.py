@@ -136,3 +136,14 @@ def test_unopenable_video_and_absent_camera(tmp_path):
         frames.open_frames(str(tmp_path / "broken.mp4"))
     with pytest.raises(FsjaxError, match="camera 7: cannot open camera index 7"):
         frames.open_frames("7")
+
+
+def test_synthetic_spec_as_input_gives_its_test_split_with_the_default_camera():
+    from fsjax.data.spec import load_dataset
+
+    kind, stream = frames.open_frames("synthetic:?n=2&width=64&height=48")
+    got = list(stream)
+    assert kind == "synthetic" and len(got) == 2
+    expected = load_dataset("synthetic:?n=2&width=64&height=48&fixed_camera=1", "test")
+    np.testing.assert_array_equal(got[1].image, expected.frames[1])
+    assert got[1].stamp_ns > got[0].stamp_ns

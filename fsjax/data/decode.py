@@ -115,10 +115,26 @@ def _read_image(path: Path, flags: int) -> tuple[Optional[np.ndarray], Optional[
         data = np.fromfile(path, dtype=np.uint8)
     except OSError as error:
         return None, f"cannot read file ({error.strerror or error})"
-    image = cv2.imdecode(data, flags) if data.size else None
+    if not data.size:
+        return None, "empty file"
+    truncated = _truncation(data)
+    # A PNG without its end chunk is not decoded at all: libpng would print to stderr.
+    image = None if truncated and truncated.startswith("PNG") else cv2.imdecode(data, flags)
     if image is None:
+        if truncated:
+            return None, f"truncated {truncated} ({data.size} bytes); re-export or remove it"
         return None, "not a readable image"
     return image, None
+
+
+def _truncation(data: np.ndarray) -> Optional[str]:
+    """``"PNG file ..."`` / ``"JPEG file ..."`` when a file of that kind lacks its end marker."""
+    head, tail = data[:8].tobytes(), data[-64:].tobytes()
+    if head == b"\x89PNG\r\n\x1a\n" and b"IEND" not in tail:
+        return "PNG file (no IEND chunk at its end)"
+    if head[:2] == b"\xff\xd8" and b"\xff\xd9" not in tail:
+        return "JPEG file (no end-of-image marker)"
+    return None
 
 
 def _decode_one(pair: Pair, read_mask: MaskReader, show: Callable[[Path], str]):
