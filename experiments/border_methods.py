@@ -27,6 +27,9 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))  # the experiments package, also when loaded by path
+from experiments import common  # noqa: E402
+
 RESULTS = HERE / "RESULTS.md"
 FIGURE = HERE / "figures" / "border_methods.png"
 BEGIN, END = "<!-- border_methods:begin -->", "<!-- border_methods:end -->"
@@ -174,13 +177,7 @@ def section(rows: list[dict], command: str, settings: str, seconds: float) -> st
 
 def write_results(text: str, path: Path = RESULTS) -> None:
     """Put ``text`` (with its markers) into ``path``, replacing an earlier section."""
-    old = path.read_text() if path.exists() else "# fsjax experiment results\n"
-    if BEGIN in old and END in old:
-        head, rest = old.split(BEGIN, 1)
-        new = head + text + rest.split(END, 1)[1]
-    else:
-        new = old.rstrip("\n") + "\n\n" + text + "\n"
-    path.write_text(new)
+    common.replace_section(text, path, BEGIN, END)
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,296 @@
+"""Benchmarks: timing helpers and the suite behind ``fsjax bench``.
+
+Every figure is the median wall time of ``repeats`` runs after a first call; the first call
+(tracing + XLA compilation + one run) is reported apart as ``compile_s``. Work is made
+synchronous with ``jax.block_until_ready``. Nothing here prints: :func:`run_suite` reports
+each result through an optional callback as it lands and returns everything as one dict.
+
+Peers (a PyTorch transcription, ONNX Runtime on the exported model) live outside the
+package, in ``experiments/peers``; the suite takes them as :class:`Peer` objects and pairs
+each peer figure with the fsjax figure of the same task, size, batch and dtype.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import statistics
+import time
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fsjax import model as model_lib
+from fsjax.config import CameraConfig, ModelConfig, TrainConfig
+
+Callback = Callable[[dict], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class Timing:
+    """``compile_s``: first call (trace, compile, run); ``median_s``/``min_s`` over ``runs``."""
+
+    compile_s: float
+    median_s: float
+    min_s: float
+    runs: int
+
+
+def time_fn(fn: Callable[[], Any], repeats: int = 10, warmup: int = 1) -> Timing:
+    """Time ``fn()`` (which returns arrays to wait on): a first call, ``warmup - 1`` more
+    untimed calls, then the median of ``repeats`` timed calls."""
+    if repeats < 1:
+        raise ValueError("repeats must be at least 1")
+    start = time.perf_counter()
+    jax.block_until_ready(fn())
+    compile_s = time.perf_counter() - start
+    for _ in range(max(warmup - 1, 0)):
+        jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return Timing(compile_s, statistics.median(times), min(times), repeats)
+
+
+def machine_info() -> dict:
+    """CPU, core count and library versions (the ones that matter for the figures)."""
+    cpu, features = platform.processor() or platform.machine(), []
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = f.read().splitlines()
+    except OSError:
+        lines = []
+    for line in lines:
+        key, _, value = line.partition(":")
+        if key.strip() == "model name":
+            cpu = value.strip()
+        elif key.strip() == "flags":
+            flags = set(value.split())
+            features = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in flags]
+    versions = {"python": platform.python_version(), "numpy": np.__version__, "jax": jax.__version__}
+    for name in ("jaxlib", "flax", "torch", "onnxruntime", "jax2onnx"):
+        try:
+            versions[name] = __import__(name).__version__
+        except Exception:  # absent optional packages are simply not listed
+            pass
+    return {"cpu": cpu, "cpu_features": features, "cores": os.cpu_count(),
+            "devices": [str(d) for d in jax.devices()], "versions": versions,
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}
+
+
+def random_inputs(config: ModelConfig, batch: int, seed: int = 0):
+    """Random ``(image, aux)`` network inputs in [-1, 1] (``aux`` None when the branch is off)."""
+    rng = np.random.default_rng(seed)
+    image = rng.uniform(-1, 1, (batch, config.size, config.size, 3)).astype(np.float32)
+    aux = (rng.uniform(-1, 1, (batch, config.size // 2, config.size // 2, 3)).astype(np.float32)
+           if config.aux else None)
+    return image, aux
+
+
+def _row(task: str, config: ModelConfig, batch: int, timing: Timing, **extra) -> dict:
+    return {"task": task, "impl": "fsjax", "size": config.size, "batch": batch, "dtype": config.dtype,
+            "median_ms": 1e3 * timing.median_s, "min_ms": 1e3 * timing.min_s,
+            "compile_s": timing.compile_s, "runs": timing.runs,
+            "per_s": batch / timing.median_s, **extra}
+
+
+def bench_inference(config: ModelConfig, variables, batch: int, repeats: int) -> dict:
+    """Forward pass latency (jitted ``FreespaceNet.apply``) on random inputs."""
+    image, aux = random_inputs(config, batch)
+    forward = jax.jit(model_lib.FreespaceNet(config).apply)
+    timing = time_fn(lambda: forward(variables, image, aux), repeats)
+    return _row("inference", config, batch, timing)
+
+
+def bench_train(config: ModelConfig, variables, batch: int, repeats: int) -> dict:
+    """Training throughput: the jitted train step of :mod:`fsjax.train` (Adam, the paper's
+    loss, no augmentation), images per second in ``per_s``."""
+    from fsjax import train
+
+    train_config = TrainConfig(batch_size=batch, augment=False)
+    # the step donates its state: train on a copy so the caller's variables stay alive
+    state = train.create_train_state(config, train_config, jax.tree_util.tree_map(jnp.copy, variables))
+    step = train.make_train_step(config, train_config)
+    rng = np.random.default_rng(0)
+    images = jnp.asarray(rng.integers(0, 256, (batch, config.size, config.size, 3), np.uint8))
+    labels = jnp.asarray(rng.integers(0, 2, (batch, config.size, config.size), np.uint8))
+    holder = {"state": state}
+
+    def run():
+        holder["state"], metrics = step(holder["state"], images, labels)
+        return metrics["loss"]
+
+    return _row("train", config, batch, time_fn(run, repeats))
+
+
+def bench_border(config: ModelConfig, batch: int, repeats: int, method: str = "polar",
+                 n_points: int = 64) -> dict:
+    """Border extraction + ground projection of ``batch`` freespace maps (jitted), per frame
+    in ``per_frame_ms``."""
+    from fsjax import border, geometry
+
+    camera = CameraConfig()
+    size = config.size
+    rows = np.arange(size)[:, None] > size // 2 + 8 * np.sin(np.arange(size) / 9.0)[None, :]
+    free = jnp.asarray(np.broadcast_to(rows, (batch, size, size)))
+
+    @jax.jit
+    def border_and_project(free):
+        found = border.border_points(free, method, n_points)
+        return geometry.model_pixels_to_ground(found.uv, found.valid, camera, size)
+
+    timing = time_fn(lambda: border_and_project(free), repeats)
+    return _row("border+projection", config, batch, timing, method=method, n_points=n_points,
+                per_frame_ms=1e3 * timing.median_s / batch)
+
+
+def bench_pipeline(config: ModelConfig, variables, batch: int, repeats: int) -> dict:
+    """The whole chain, uint8 frames (480x640) -> 3D points (:mod:`fsjax.pipeline`), frames/s."""
+    try:
+        from fsjax import pipeline
+    except ImportError as error:  # the pipeline module is optional for the benchmark
+        return {"task": "pipeline", "impl": "fsjax", "size": config.size, "batch": batch,
+                "dtype": config.dtype, "skipped": f"fsjax.pipeline unavailable ({error})"}
+    camera = CameraConfig()
+    run = pipeline.make_pipeline(config, camera)
+    frames = np.random.default_rng(0).integers(0, 256, (batch, camera.height, camera.width, 3), np.uint8)
+    frames = jnp.asarray(frames)
+    timing = time_fn(lambda: run(variables, frames), repeats)
+    return _row("pipeline", config, batch, timing, frame_hw=[camera.height, camera.width])
+
+
+@dataclasses.dataclass(frozen=True)
+class Peer:
+    """Another implementation to time against fsjax.
+
+    ``make(config, variables, batch)`` returns a zero-argument callable that runs one
+    forward pass (task "inference") or one training step (task "train") and waits for it,
+    or raises :class:`PeerUnavailable` (or any exception) with the reason it cannot run.
+    ``dtype`` is the fsjax dtype its figures compare with.
+    """
+
+    name: str
+    task: str
+    dtype: str
+    make: Callable[[ModelConfig, Any, int], Callable[[], Any]]
+
+
+class PeerUnavailable(RuntimeError):
+    """A peer cannot run here (package missing, compiler failure); the message says why."""
+
+
+def bench_peer(peer: Peer, config: ModelConfig, variables, batch: int, repeats: int) -> dict:
+    """Time one peer; a peer that fails to build or run gives a row with ``skipped``."""
+    row = {"task": peer.task, "impl": peer.name, "size": config.size, "batch": batch, "dtype": peer.dtype}
+    try:
+        run = peer.make(config, variables, batch)
+        timing = time_fn(run, repeats)
+    except Exception as error:  # report and carry on: one broken peer must not stop the suite
+        message = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        return {**row, "skipped": f"{type(error).__name__}: {message}"[:300]}
+    return {**row, "median_ms": 1e3 * timing.median_s, "min_ms": 1e3 * timing.min_s,
+            "compile_s": timing.compile_s, "runs": timing.runs, "per_s": batch / timing.median_s}
+
+
+def add_ratios(rows: Sequence[dict]) -> None:
+    """Give every peer row ``ratio`` = fsjax time / peer time for the same task, size, batch
+    and dtype (below 1: fsjax is faster), in place."""
+    ours = {(r["task"], r["size"], r["batch"], r["dtype"]): r["median_ms"]
+            for r in rows if r["impl"] == "fsjax" and "median_ms" in r}
+    for r in rows:
+        key = (r["task"], r["size"], r["batch"], r["dtype"])
+        if r["impl"] != "fsjax" and "median_ms" in r and key in ours:
+            r["ratio"] = ours[key] / r["median_ms"]
+
+
+# The issue's targets: (task, peer, dtype, batch, highest allowed fsjax/peer time ratio).
+TARGETS = (("inference", "torch-eager", "float32", 1, 0.8), ("inference", "onnxruntime", "float32", 1, 1.0),
+           ("inference", "torch-bf16-autocast", "bfloat16", 1, 1.0), ("train", "torch-eager", "float32", None, 1.0))
+
+
+def check_targets(rows: Sequence[dict]) -> list[dict]:
+    """Each measured peer figure that has a target: its ratio, the limit and whether it is met."""
+    checks = []
+    for task, peer, dtype, batch, limit in TARGETS:
+        for r in rows:
+            if ((r["task"], r["impl"], r["dtype"]) == (task, peer, dtype) and "ratio" in r
+                    and (batch is None or r["batch"] == batch)):
+                checks.append({"task": task, "peer": peer, "size": r["size"], "batch": r["batch"],
+                               "dtype": dtype, "ratio": r["ratio"], "limit": limit, "met": r["ratio"] <= limit})
+    return checks
+
+
+def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (1, 8),
+              dtypes: Sequence[str] = ("float32", "bfloat16"), repeats: int = 10,
+              train_size: int | None = 224, train_batch: int = 8, pipeline: bool = True,
+              peers: Sequence[Peer] = (), max_pixels: int | None = None,
+              on_result: Callback | None = None) -> dict:
+    """The benchmark suite: inference at each size x batch x dtype, training throughput,
+    border + projection, the full pipeline, and each peer on the same tasks.
+
+    Args:
+      sizes, batches, dtypes: the inference grid.
+      repeats: timed runs per figure (median reported); at least 10 for real figures.
+      train_size: size of the training-throughput figure (None: skip it), batch ``train_batch``.
+      pipeline: time the full pipeline and border + projection (batch 1, first size).
+      peers: :class:`Peer` objects; inference peers run on the whole grid where their dtype
+        is in ``dtypes``, training peers at ``train_size``.
+      max_pixels: skip grid points with ``batch * size**2`` above this (keeps big cases out).
+      on_result: called with each row as it is measured.
+    Returns:
+      ``{"machine", "settings", "results": [row, ...], "targets": check_targets(rows)}``; a row has
+      ``task, impl, size, batch, dtype`` and either ``median_ms, min_ms, compile_s, runs,
+      per_s`` (and ``ratio`` on peer rows) or ``skipped`` (why).
+    """
+    rows: list[dict] = []
+
+    def record(row):
+        rows.append(row)
+        add_ratios(rows)  # peers follow the fsjax row they compare with
+        if on_result is not None:
+            on_result(row)
+
+    for size in sizes:
+        variables = model_lib.init_variables(ModelConfig(size=size), jax.random.PRNGKey(0))
+        for dtype in dtypes:
+            config = ModelConfig(size=size, dtype=dtype)
+            for batch in batches:
+                if max_pixels is not None and batch * size * size > max_pixels:
+                    continue
+                record(bench_inference(config, variables, batch, repeats))
+                for peer in peers:
+                    if peer.task == "inference" and peer.dtype == dtype:
+                        record(bench_peer(peer, config, variables, batch, repeats))
+    if train_size is not None:
+        config = ModelConfig(size=train_size)
+        variables = model_lib.init_variables(config, jax.random.PRNGKey(0))
+        record(bench_train(config, variables, train_batch, repeats))
+        for peer in peers:
+            if peer.task == "train":
+                record(bench_peer(peer, config, variables, train_batch, repeats))
+    if pipeline:
+        config = ModelConfig(size=sizes[0])
+        variables = model_lib.init_variables(config, jax.random.PRNGKey(0))
+        record(bench_pipeline(config, variables, 1, repeats))
+        record(bench_border(config, 1, repeats))
+    settings = {"repeats": repeats, "threads": os.cpu_count(),
+                "timing": "median of repeats after a first (compile) call; block_until_ready"}
+    return {"machine": machine_info(), "settings": settings, "results": rows, "targets": check_targets(rows)}
+
+
+def format_row(row: dict) -> str:
+    """One human-readable line for a result row."""
+    head = f"{row['task']:<17} {row['impl']:<22} {row['size']:>4} x b{row['batch']:<2} {row['dtype']:<8}"
+    if "skipped" in row:
+        return f"{head}  skipped: {row['skipped']}"
+    text = (f"{head} {row['median_ms']:9.1f} ms  ({row['per_s']:7.2f}/s, compile {row['compile_s']:5.1f} s)")
+    if "per_frame_ms" in row:
+        text += f"  {row['per_frame_ms']:.2f} ms/frame"
+    if "ratio" in row:
+        text += f"  fsjax/peer {row['ratio']:.2f}x"
+    return text

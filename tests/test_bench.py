@@ -1,0 +1,113 @@
+"""The benchmark suite runs and reports every figure (tiny sizes; times are never asserted),
+and the PyTorch peer computes the same function as fsjax."""
+
+import json
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from fsjax import bench, cli, model
+from fsjax.config import ModelConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _numpy_peer(config, variables, batch):
+    x = np.ones((batch, config.size, config.size, 8), np.float32)
+    return lambda: x @ np.ones((8, 8), np.float32)
+
+
+def _broken_peer(config, variables, batch):
+    raise bench.PeerUnavailable("compiler missing")
+
+
+def test_time_fn_counts_runs_and_separates_the_first_call():
+    calls = []
+    timing = bench.time_fn(lambda: calls.append(1) or jax.numpy.ones(3), repeats=3, warmup=2)
+    assert len(calls) == 1 + 1 + 3
+    assert timing.runs == 3 and timing.compile_s > 0 and 0 < timing.min_s <= timing.median_s
+    with pytest.raises(ValueError):
+        bench.time_fn(lambda: None, repeats=0)
+
+
+def test_suite_reports_every_figure_with_peer_ratios():
+    peers = [bench.Peer("numpy", "inference", "float32", _numpy_peer),
+             bench.Peer("broken", "inference", "float32", _broken_peer),
+             bench.Peer("numpy", "train", "float32", _numpy_peer)]
+    seen = []
+    result = bench.run_suite(sizes=(32,), batches=(1,), dtypes=("float32",), repeats=2, train_size=None,
+                             peers=peers, on_result=seen.append)
+    assert set(result) == {"machine", "settings", "results", "targets"}
+    assert result["machine"]["cores"] >= 1 and result["machine"]["versions"]["jax"] == jax.__version__
+    rows = {(r["task"], r["impl"]): r for r in result["results"]}
+    assert seen == result["results"]
+    assert set(rows) == {("inference", "fsjax"), ("inference", "numpy"), ("inference", "broken"),
+                         ("pipeline", "fsjax"), ("border+projection", "fsjax")}
+    for key in (("inference", "fsjax"), ("pipeline", "fsjax")):
+        row = rows[key]
+        assert row["median_ms"] > 0 and row["compile_s"] > 0 and row["runs"] == 2 and row["per_s"] > 0
+    ours, peer = rows[("inference", "fsjax")], rows[("inference", "numpy")]
+    assert peer["ratio"] == pytest.approx(ours["median_ms"] / peer["median_ms"])
+    assert "compiler missing" in rows[("inference", "broken")]["skipped"]
+    assert rows[("border+projection", "fsjax")]["per_frame_ms"] > 0
+    assert all(isinstance(bench.format_row(r), str) for r in result["results"])
+    json.dumps(result)  # the CLI prints it as JSON
+
+
+def test_targets_are_checked_against_the_issue_limits():
+    rows = [{"task": "inference", "impl": "fsjax", "size": 224, "batch": 1, "dtype": "float32", "median_ms": 30.0},
+            {"task": "inference", "impl": "torch-eager", "size": 224, "batch": 1, "dtype": "float32", "median_ms": 40.0},
+            {"task": "inference", "impl": "onnxruntime", "size": 224, "batch": 1, "dtype": "float32", "median_ms": 25.0}]
+    bench.add_ratios(rows)
+    checks = {c["peer"]: c for c in bench.check_targets(rows)}
+    assert checks["torch-eager"]["ratio"] == pytest.approx(0.75) and checks["torch-eager"]["met"]
+    assert checks["onnxruntime"]["ratio"] == pytest.approx(1.2) and not checks["onnxruntime"]["met"]
+
+
+def test_cli_bench_json(capsys):
+    code = cli.main(["bench", "--size", "32", "--batch", "2", "--dtype", "bfloat16", "--repeats", "2",
+                     "--no-train", "--no-pipeline", "--no-peers", "--json"])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    (row,) = result["results"]
+    assert (row["task"], row["size"], row["batch"], row["dtype"]) == ("inference", 32, 2, "bfloat16")
+
+
+@pytest.fixture(scope="module")
+def torch_peer():
+    torch = pytest.importorskip("torch", reason="torch (the bench extra) is not installed")
+    torch.set_num_threads(1)  # tiny tensors: threads only contend with other work
+    sys.path.insert(0, str(ROOT))
+    from experiments.peers import torch_freespace
+    return torch_freespace
+
+
+def test_torch_transcription_has_the_same_parameters(torch_peer):
+    net = torch_peer.FreespaceNetTorch(ModelConfig(size=224))
+    assert torch_peer.count_params(net) == 8_258_116
+    assert torch_peer.count_params(net) == model.count_params(model.abstract_variables(ModelConfig())["params"])
+
+
+@pytest.mark.parametrize("aux,pyramid", [(True, True), (False, False)])
+def test_torch_transcription_computes_the_same_function(torch_peer, aux, pyramid):
+    import torch
+
+    config = ModelConfig(size=32, aux=aux, pyramid=pyramid)
+    variables = model.init_variables(config, jax.random.PRNGKey(0))
+    rng = np.random.default_rng(1)  # move every weight and statistic off its initial value
+    variables = {"params": jax.tree_util.tree_map(
+                     lambda x: x + 0.05 * rng.standard_normal(x.shape).astype(np.float32), variables["params"]),
+                 "batch_stats": jax.tree_util.tree_map(
+                     lambda x: np.abs(x + 0.2 * rng.standard_normal(x.shape)).astype(np.float32),
+                     variables["batch_stats"])}
+    image, aux_input = bench.random_inputs(config, 2)
+    expected = np.asarray(jax.jit(model.FreespaceNet(config).apply)(variables, image, aux_input))
+    net = torch_peer.from_fsjax(config, variables)
+    with torch.no_grad():
+        got = net(torch_peer.to_nchw(image), torch_peer.to_nchw(aux_input) if aux else None)
+    got = got.numpy().transpose(0, 2, 3, 1)
+    assert np.abs(expected).max() > 0.1
+    np.testing.assert_allclose(got, expected, atol=1e-4 * np.abs(expected).max(), rtol=1e-4)

@@ -1,0 +1,128 @@
+"""experiments/ablation.py, runtime.py, figures.py and common.py: the --quick runs, their
+tables and RESULTS.md sections (written into tmp_path, never into the repository's)."""
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import cv2
+import pytest
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(f"experiments_{name}", EXPERIMENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def common():
+    return load("common")
+
+
+def test_sections_replace_only_their_own_part(common, tmp_path):
+    results = tmp_path / "RESULTS.md"
+    results.write_text("# results\n\nkept text\n")
+    common.write_section(results, "alpha", "first")
+    common.write_section(results, "beta", "other")
+    common.write_section(results, "alpha", "second")
+    text = results.read_text()
+    assert text.startswith("# results") and "kept text" in text and "other" in text
+    assert text.count("<!-- alpha:begin -->") == 1 and "second" in text and "first" not in text
+    assert text.index("alpha:begin") < text.index("beta:begin")  # replaced in place
+    line = common.provenance("x.py", ["--quick", "a b"])
+    assert "`python experiments/x.py --quick 'a b'`" in line and "Commit: `" in line and "UTC" in line
+    assert common.relative_link(tmp_path / "figs" / "a.png", results) == "figs/a.png"
+
+
+def test_ablation_tables_mean_and_spread():
+    ablation = load("ablation")
+    rows = [{"variant": v, "seed": s, "steps": 3, "train_s": 1.0, "camvid_miou": 0.5 + 0.2 * s,
+             "camvid_iou_free": 0.4, "synthetic_miou": 0.3, "synthetic_iou_free": 0.2}
+            for v, _, _ in ablation.VARIANTS for s in (0, 1)]
+    costs = {v: {"params": 8.26e6, "flops": 8.8e9, "latency_ms": 12.0} for v, _, _ in ablation.VARIANTS}
+    table = ablation.summary_table(rows, costs)
+    full = next(line for line in table.splitlines() if line.startswith("| full |"))
+    # mean of 50 % and 70 %, sample standard deviation 14.1 %
+    assert "| 60.0 ± 14.1 | 40.0 ± 0.0 |" in full and "| 8.26 | 8.80 | 12.0 |" in full
+    assert len(ablation.seed_table(rows).splitlines()) == 2 + 8
+
+
+def test_ablation_quick_trains_and_scores(camvid_dir, tmp_path, capsys):
+    ablation = load("ablation")
+    from fsjax import model
+    from fsjax.config import ModelConfig
+
+    results, out = tmp_path / "RESULTS.md", tmp_path / "ablation.json"
+    assert ablation.main(["--quick", "--variants", "neither", "--camvid", str(camvid_dir),
+                          "--results", str(results), "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    (row,) = data["rows"]
+    assert row["variant"] == "neither" and row["steps"] == 1 and row["seed"] == 0
+    for key in ("camvid_miou", "camvid_iou_free", "synthetic_miou", "synthetic_iou_free"):
+        assert 0.0 <= row[key] <= 1.0
+    cost = data["costs"]["neither"]
+    expected = model.count_params(model.abstract_variables(
+        ModelConfig(size=32, aux=False, pyramid=False))["params"])
+    assert cost["params"] == expected and cost["latency_ms"] > 0
+    assert cost["flops"] == model.count_flops(ModelConfig(size=224, aux=False, pyramid=False))
+    text = results.read_text()
+    assert "<!-- ablation:begin -->" in text and "| neither | no | no | 1 |" in text
+    assert "ablation.py --quick" in text and "94.9 %" in text
+    assert "| neither | no | no |" in capsys.readouterr().out
+
+
+def test_ablation_missing_camvid_is_a_clear_error(tmp_path, capsys):
+    ablation = load("ablation")
+    assert ablation.main(["--quick", "--camvid", str(tmp_path / "nowhere")]) == 2
+    err = capsys.readouterr().err
+    assert "nowhere" in err and "--camvid" in err
+
+
+def test_runtime_quick_tables(tmp_path, capsys):
+    runtime = load("runtime")
+    results, out = tmp_path / "RESULTS.md", tmp_path / "runtime.json"
+    # float32 only: the bfloat16 compile is the slow part, and the same code path
+    assert runtime.main(["--quick", "--sizes", "32", "--dtypes", "float32", "--results",
+                         str(results), "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert [(r["size"], r["dtype"]) for r in rows] == [(32, "float32")]
+    assert all(math.isfinite(r["median_ms"]) and 0 < r["min_ms"] <= r["median_ms"] for r in rows)
+    text = results.read_text()
+    assert "<!-- runtime:begin -->" in text and "| Jetson TX2 CPU (paper) | 277 |" in text
+    assert "| GTX 1080Ti (paper) | FP32 | – | 21 | 38 |" in text  # the 32 column has no paper figure
+    printed = capsys.readouterr().out
+    assert "(fsjax, 32)" in printed and "(fsjax) | float32 |" in printed
+
+
+def test_figures_quick_writes_pngs(camvid_dir, tmp_path):
+    figures = load("figures")
+    out, results = tmp_path / "figs", tmp_path / "RESULTS.md"
+    assert figures.main(["--quick", "--camvid", str(camvid_dir), "--out", str(out),
+                         "--results", str(results)]) == 0
+    names = ("inputs.png", "grid_camvid.png", "border_methods_frame.png", "pointcloud.png",
+             "grid_synthetic.png")
+    q = figures.QUICK
+    images = {name: cv2.imread(str(out / name)) for name in names}
+    assert all(image is not None and image.std() > 5 for image in images.values())
+    assert images["inputs.png"].shape == (360, 4 * 480, 3)  # a CamVid frame and 3 gradient panels
+    assert images["border_methods_frame.png"].shape == (q["height"], 3 * q["width"], 3)
+    assert images["pointcloud.png"].shape == (q["height"], q["width"] + q["height"], 3)
+    text = results.read_text()
+    assert all(f"![{name}](figs/{name})" in text for name in names)
+    assert "ground truth" in text
+
+
+def test_dropoff_seeds_have_dropoffs():
+    figures = load("figures")
+    from fsjax.data import synthetic
+
+    seeds = figures.dropoff_seeds(3)
+    assert len(set(seeds)) == 3
+    for seed in seeds:
+        scene, _ = synthetic.sample_scene(seed)
+        assert bool(scene.drop_valid) or bool(scene.hole_valid.any())
