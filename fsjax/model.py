@@ -36,9 +36,13 @@ from fsjax.config import ModelConfig
 MOBILENET_V2_BLOCKS = ((1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2),
                        (6, 96, 3, 1), (6, 160, 3, 2), (6, 320, 1, 1))
 FEATURE_BLOCKS = 13
-# Keras MobileNetV2's batch-norm constants (the pretrained weights were trained with them).
+# Keras MobileNetV2's batch-norm epsilon (the pretrained weights were trained with it).
 BN_EPSILON = 1e-3
-BN_MOMENTUM = 0.999
+# Running-statistics decay. Keras uses 0.999, but the TFLite weights come with batch norm folded
+# away (running stats start as the identity), and 0.999 leaves them far from the data's after a
+# fine-tune of a few hundred steps (val mIoU 0.42 after one CamVid epoch); 0.9 (PyTorch's 0.1)
+# converges within ~50 steps.
+BN_MOMENTUM = 0.9
 
 
 def block_settings(num_blocks: int) -> list[tuple[int, int, int]]:

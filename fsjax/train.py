@@ -19,7 +19,7 @@ import numpy as np
 import optax
 from flax.training import train_state
 
-from fsjax import checkpoint, evaluate, preprocess
+from fsjax import checkpoint, distributed, evaluate, preprocess
 from fsjax.config import ModelConfig, TrainConfig, to_dict
 from fsjax.data.augment import AugmentConfig, augment_batch
 from fsjax.errors import FsjaxError
@@ -93,11 +93,17 @@ def model_inputs(images: jax.Array, config: ModelConfig):
 
 @functools.lru_cache(maxsize=8)
 def make_train_step(model_config: ModelConfig, train_config: TrainConfig,
-                    augment_config: AugmentConfig | None = None) -> Callable:
+                    augment_config: AugmentConfig | None = None, mesh: Any = None,
+                    fsdp: bool = False) -> Callable:
     """Jitted ``(state, images uint8|float (B,S,S,3), labels uint8 (B,S,S)) -> (state, metrics)``.
 
     Augmentation (when on) runs on device with a key that is a pure function of the seed
-    and the step.
+    and the step (one subkey per example of the global batch, whatever the sharding).
+
+    With a ``mesh`` (:func:`fsjax.distributed.data_mesh`) the step is one global SPMD
+    computation: the batch is split over the ``data`` axis, the state replicated (or FSDP
+    sharded, :func:`fsjax.distributed.state_shardings`), metrics replicated. The state passed
+    in must already have those shardings (:func:`shard_state`).
     """
     model = FreespaceNet(model_config)
     augment_config = augment_config or AugmentConfig()
@@ -121,7 +127,41 @@ def make_train_step(model_config: ModelConfig, train_config: TrainConfig,
         metrics = {"loss": loss, "lr": schedule(state.step), "grad_norm": _global_norm(grads)}
         return new_state, metrics
 
-    return jax.jit(step_fn, donate_argnums=(0,))
+    if mesh is None:
+        return jax.jit(step_fn, donate_argnums=(0,))
+    # The sharded step maps the state's arrays only (state_tree): a TrainState's static
+    # fields (apply_fn, tx closures) differ between instances, shardings must match exactly.
+    template = jax.eval_shape(lambda: create_train_state(model_config, train_config))
+    shardings = train_state_shardings(model_config, train_config, mesh, fsdp)
+    batch = distributed.batch_sharding(mesh)
+
+    def tree_step(tree, images, labels):
+        new_state, metrics = step_fn(with_tree(template, tree), images, labels)
+        return state_tree(new_state), metrics
+
+    jitted = jax.jit(tree_step, in_shardings=(shardings, batch, batch),
+                     out_shardings=(shardings, distributed.replicated(mesh)), donate_argnums=(0,))
+
+    def sharded_step(state: TrainState, images, labels):
+        tree, metrics = jitted(state_tree(state), images, labels)
+        return with_tree(state, tree), metrics
+
+    return sharded_step
+
+
+def train_state_shardings(model_config: ModelConfig, train_config: TrainConfig, mesh,
+                          fsdp: bool = False) -> dict:
+    """The shardings of a train state's arrays on ``mesh``, shaped like :func:`state_tree`."""
+    abstract = jax.eval_shape(lambda: state_tree(create_train_state(model_config, train_config)))
+    return distributed.state_shardings(abstract, mesh, fsdp)
+
+
+def shard_state(state: TrainState, model_config: ModelConfig, train_config: TrainConfig, mesh,
+                fsdp: bool = False) -> TrainState:
+    """``state`` (the same in every process) placed on ``mesh`` for the sharded train step."""
+    shardings = train_state_shardings(model_config, train_config, mesh, fsdp)
+    tree = dict(state_tree(state), step=jnp.asarray(state.step, jnp.int32))
+    return with_tree(state, distributed.put(tree, shardings))
 
 
 def _global_norm(tree) -> jax.Array:
@@ -152,7 +192,8 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
         resume: bool = False, meta: dict | None = None, stop_at_step: int | None = None,
         on_step: Callable[[int, dict], None] | None = None,
         on_epoch: Callable[[int, dict], None] | None = None,
-        augment_config: AugmentConfig | None = None) -> FitResult:
+        augment_config: AugmentConfig | None = None, mesh: Any = None,
+        fsdp: bool = False) -> FitResult:
     """Train ``FreespaceNet(model_config)``, checkpointing into ``out_dir``.
 
     Args:
@@ -165,11 +206,19 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
       resume: continue from the latest checkpoint in ``out_dir``.
       stop_at_step: end early at this step (checkpointing there), as if killed cleanly.
       on_step / on_epoch: callbacks for progress display and logging.
+      mesh: a :func:`fsjax.distributed.data_mesh` to train data-parallel on (default: the
+        plain one-device step). ``batches`` must then yield batches with
+        :func:`fsjax.distributed.batch_sharding` (``random_batches(..., sharding=...)``);
+        checkpoints restore onto the mesh whatever device count saved them.
+      fsdp: shard parameters and optimizer state over the mesh instead of replicating them.
     """
     out_dir = Path(out_dir)
     last = checkpoint.manager(out_dir / checkpoint.LAST, keep=train_config.keep)
     best = checkpoint.manager(out_dir / checkpoint.BEST, keep=1)
     state = create_train_state(model_config, train_config, initial_variables)
+    if mesh is not None:
+        distributed.check_batch_size(train_config.batch_size, mesh, "train config: batch_size")
+        state = shard_state(state, model_config, train_config, mesh, fsdp)  # restore lands sharded
     meta = dict(meta or {})
     meta.update(model_config=to_dict(model_config), train_config=to_dict(train_config))
     best_miou = -1.0
@@ -181,9 +230,17 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
         state = with_tree(state, tree)
         best_miou = float(saved_meta.get("best_miou", -1.0))
 
-    step_fn = make_train_step(model_config, train_config, augment_config)
+    step_fn = make_train_step(model_config, train_config, augment_config, mesh, fsdp)
     model = FreespaceNet(model_config)
-    confusion_fn = evaluate.make_confusion_fn(model) if val is not None else None
+    eval_batch = min(8, train_config.batch_size)
+    confusion_fn = None
+    if val is not None and mesh is None:
+        confusion_fn = evaluate.make_confusion_fn(model)
+    elif val is not None:
+        eval_batch = distributed.round_up(eval_batch, mesh)
+        shardings = train_state_shardings(model_config, train_config, mesh, fsdp)
+        confusion_fn = distributed.make_confusion_fn(
+            model, mesh, {"params": shardings["params"], "batch_stats": shardings["batch_stats"]})
     spe = train_config.steps_per_epoch
     total = train_config.total_steps if stop_at_step is None else min(stop_at_step, train_config.total_steps)
     start = int(state.step)
@@ -214,7 +271,7 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
             val_metrics = None
             if epoch_end and val is not None and train_config.eval_every and (done // spe) % train_config.eval_every == 0:
                 val_metrics = evaluate.evaluate(model, {"params": state.params, "batch_stats": state.batch_stats},
-                                                val[0], val[1], batch_size=min(8, train_config.batch_size),
+                                                val[0], val[1], batch_size=eval_batch,
                                                 confusion_fn=confusion_fn)
                 history.append(dict(step=done, epoch=done // spe, **val_metrics))
                 if on_epoch is not None:

@@ -217,6 +217,10 @@ def eval_batches(images: np.ndarray, labels: np.ndarray,
 
 def _device_batch(images, labels, batch_size, seed, sharding, step):
     indices = batch_indices(len(images), batch_size, seed, step)
+    if sharding is not None and not getattr(sharding, "is_fully_addressable", True):
+        # Multi-process mesh: every process draws the same indices and gathers only its rows.
+        from fsjax.distributed import process_local_batch
+        return process_local_batch(sharding, images, labels, indices)
     return jax.device_put((images[indices], labels[indices]), sharding)
 
 

@@ -1,0 +1,101 @@
+"""One small training run in its own process, for tests/test_distributed.py.
+
+XLA's host device count must be set before jax is imported, so each device count (and each
+process of a ``jax.distributed`` run) needs its own interpreter. Usage::
+
+    XLA_FLAGS=--xla_force_host_platform_device_count=4 python tests/distributed_worker.py '{json}'
+
+JSON keys: ``out`` (run folder), ``dump`` (.npz written with the final variables and metrics),
+``mesh`` (train on the data mesh; else the plain one-device step), ``resume``, ``augment``,
+``fsdp``, and for multi-process runs ``coordinator``, ``num_processes``, ``process_id``.
+"""
+
+import json
+import sys
+
+import numpy as np
+
+SIZE = 32
+BATCH = 8
+STEPS = 3
+
+
+def tiny_dataset(n=12, size=SIZE, seed=0):
+    """Frames whose lower part (below a random horizon) is a bright textured floor = free."""
+    rng = np.random.default_rng(seed)
+    images = rng.integers(0, 90, (n, size, size, 3)).astype(np.uint8)
+    labels = np.zeros((n, size, size), np.uint8)
+    for i in range(n):
+        row = int(rng.integers(size // 4, 3 * size // 4))
+        images[i, row:] = rng.integers(160, 255, (size - row, size, 3))
+        labels[i, row:] = 1
+    labels[:, 0, 0] = 255
+    return images, labels
+
+
+def main(spec: dict) -> None:
+    from fsjax import distributed
+    if spec.get("num_processes"):
+        distributed.initialize(spec["coordinator"], spec["num_processes"], spec["process_id"],
+                               timeout_s=60)
+    import jax
+
+    from fsjax import train
+    from fsjax.config import ModelConfig, TrainConfig
+    from fsjax.data.batches import random_batches
+
+    images, labels = tiny_dataset()
+    val_frames, val_labels = tiny_dataset(n=3, size=48, seed=1)
+    model_config = ModelConfig(size=SIZE)
+    train_config = TrainConfig(epochs=1, samples_per_epoch=STEPS * BATCH, batch_size=BATCH,
+                               learning_rate=spec.get("lr", 6e-4), augment=spec.get("augment", False),
+                               checkpoint_every=1, keep=5)
+    mesh = distributed.data_mesh() if spec.get("mesh") else None
+    if spec.get("restored_dump"):  # the latest checkpoint as this device count restores it
+        save_restored(spec, model_config, train_config, mesh)
+    sharding = distributed.batch_sharding(mesh) if mesh is not None else None
+    losses = []
+    result = train.fit(
+        model_config, train_config, images, labels, spec["out"],
+        batches=lambda start: random_batches(images, labels, BATCH, train_config.seed,
+                                             start_step=start, sharding=sharding),
+        val=(val_frames, val_labels), resume=spec.get("resume", False), mesh=mesh,
+        fsdp=spec.get("fsdp", False), on_step=lambda step, values: losses.append(
+            (values["loss"], values["grad_norm"])))
+    variables = distributed.host_copy({"params": result.state.params,
+                                       "batch_stats": result.state.batch_stats,
+                                       "opt_state": result.state.opt_state})
+    flat = flatten(variables)
+    flat["loss_grad_norm"] = np.asarray(losses, np.float64).reshape(-1, 2)
+    flat["step"] = np.asarray(int(result.state.step))
+    flat["miou"] = np.asarray(result.history[-1]["miou"] if result.history else np.nan)
+    flat["devices"] = np.asarray(jax.device_count())
+    flat["local_devices"] = np.asarray(jax.local_device_count())
+    np.savez(spec["dump"], **flat)
+
+
+def flatten(tree) -> dict:
+    import jax
+    return {jax.tree_util.keystr(path): np.asarray(leaf)
+            for path, leaf in jax.tree_util.tree_leaves_with_path(tree)}
+
+
+def save_restored(spec, model_config, train_config, mesh) -> None:
+    from pathlib import Path
+
+    from fsjax import checkpoint, distributed, train
+    state = train.create_train_state(model_config, train_config)
+    if mesh is not None:
+        state = train.shard_state(state, model_config, train_config, mesh)
+    mngr = checkpoint.manager(Path(spec["out"]) / checkpoint.LAST, keep=5)
+    tree, _ = checkpoint.restore(mngr, mngr.latest_step(), train.state_tree(state))
+    mngr.close()
+    import jax
+    spans = sorted({len(leaf.sharding.device_set) for leaf in jax.tree_util.tree_leaves(tree)
+                    if isinstance(leaf, jax.Array)})
+    np.savez(spec["restored_dump"], device_spans=np.asarray(spans),
+             **flatten(distributed.host_copy(tree)))
+
+
+if __name__ == "__main__":
+    main(json.loads(sys.argv[1]))

@@ -1,0 +1,225 @@
+"""Data-parallel training: 4 devices = 1 device, 2 processes train together, checkpoints move.
+
+Each run is a subprocess (tests/distributed_worker.py), since XLA's host device count is fixed
+when jax is imported. All runs: FreespaceNet size 32 with aux input, augmentation on, global
+batch 8, 3 steps, validation at the end; they share a persistent compilation cache.
+
+Why the learning rate here is 1e-6: Adam's first step is sign descent, ``lr * g / (|g| + eps)``,
+so gradient elements that are zero up to float noise (biases feeding a batch norm, dead units)
+move by +-lr in a direction that the summation order decides. Two correct runs can then agree
+on parameters within 1e-5 only if ``lr * steps < 1e-5``. The gradients themselves are checked
+through Adam's moments (``mu`` sums the gradients of the 3 steps), relative to each leaf's size,
+along with the batch-norm statistics, the per-step loss and the validation mIoU — all of which a
+per-device batch norm, a missing gradient all-reduce or a wrongly assembled batch would break.
+"""
+
+import json
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+WORKER = Path(__file__).with_name("distributed_worker.py")
+TIMEOUT_S = 900  # a hang fails the test instead of blocking CI
+COMMON = {"lr": 1e-6, "augment": True}
+REL = 1e-5  # parameters, batch-norm statistics, per-step loss
+GRAD_REL = 1e-2  # gradients (Adam moments), of their largest element; measured: 1e-4 to 1.5e-3
+
+
+def _env(devices: int, cache: Path) -> dict:
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    env["JAX_PLATFORMS"] = "cpu"
+    env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    for name in [k for k in env if k.startswith(("SLURM_", "OMPI_")) or k.startswith("JAX_COORD")]:
+        del env[name]  # a test run inside a SLURM job must not become a cluster run
+    return env
+
+
+def _expendable() -> None:
+    # If memory runs out, the kernel should kill a test worker before anything else.
+    try:
+        Path("/proc/self/oom_score_adj").write_text("1000")
+    except OSError:
+        pass
+
+
+def _start(spec: dict, devices: int, cache: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(WORKER), json.dumps(dict(COMMON, **spec))],
+                            env=_env(devices, cache), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, preexec_fn=_expendable)
+
+
+def _finish(processes: list[subprocess.Popen]) -> None:
+    try:
+        outputs = [p.communicate(timeout=TIMEOUT_S)[0] for p in processes]
+    finally:
+        for p in processes:
+            if p.poll() is None:
+                p.kill()
+    for p, output in zip(processes, outputs):
+        assert p.returncode == 0, f"worker failed ({p.returncode}):\n{output[-4000:]}"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Uninterrupted runs: 1 device, 4 devices, then 2 processes x 2 devices (two at a time)."""
+    root = tmp_path_factory.mktemp("distributed")
+    cache = root / "xla-cache"
+    _finish([_start({"out": str(root / "one"), "dump": str(root / "one.npz")}, 1, cache),
+             _start({"out": str(root / "four"), "dump": str(root / "four.npz"), "mesh": True},
+                    4, cache)])
+    port = _free_port()
+    _finish([_start({"out": str(root / "two"), "dump": str(root / f"two-{i}.npz"), "mesh": True,
+                     "coordinator": f"localhost:{port}", "num_processes": 2, "process_id": i},
+                    2, cache) for i in range(2)])
+    loaded = {name: dict(np.load(root / f"{name}.npz")) for name in ("one", "four", "two-0", "two-1")}
+    return root, cache, loaded
+
+
+def _category(key: str) -> str:
+    """Leaves compared on a common scale: params, each batch-norm statistic, each Adam moment."""
+    if key.startswith("['batch_stats']"):
+        return "batch_stats " + key.rsplit("[", 1)[-1]
+    for part in (".mu", ".nu", ".count"):
+        if part in key:
+            return "adam " + part
+    return key.split("]", 1)[0] + "]"
+
+
+def assert_same_training(a: dict, b: dict) -> dict:
+    """Equal within float error: losses, gradients (Adam moments), batch stats, parameters.
+
+    Parameters: absolute 1e-5. Statistics: 1e-5 of the largest magnitude in their category (a
+    leaf that is analytically zero, e.g. the mean of a channel right after a batch norm, holds
+    only float noise, so a per-leaf relative test would compare noise). Gradients: 1e-2 of
+    their largest element, as the early layers' gradients come through batch norms (variance
+    as E[x^2] - E[x]^2) and sums whose order depends on the device and process count
+    (observed: 1e-4 on 4 devices, 1.5e-3 on 2 processes with gloo; a per-device batch norm or
+    a missing all-reduce is off by 1e-1 or more). Returns the worst error / tolerance per
+    category.
+    """
+    np.testing.assert_allclose(a["loss_grad_norm"][:, 0], b["loss_grad_norm"][:, 0], rtol=REL)
+    np.testing.assert_allclose(a["loss_grad_norm"][:, 1], b["loss_grad_norm"][:, 1], rtol=100 * REL)
+    assert float(a["miou"]) == pytest.approx(float(b["miou"]), abs=1e-4)
+    assert int(a["step"]) == int(b["step"])
+    keys = [key for key in a if key.startswith("['")]
+    assert len(keys) > 300 and set(keys) == {key for key in b if key.startswith("['")}
+    scale = {}
+    for key in keys:
+        category = _category(key)
+        size = max(np.abs(a[key]).max(initial=0), np.abs(b[key]).max(initial=0))
+        scale[category] = max(scale.get(category, 0.0), float(size))
+    worst = {}
+    for key in keys:
+        category = _category(key)
+        relative = GRAD_REL if category.startswith("adam") else REL
+        tolerance = REL if category == "['params']" else relative * max(scale[category], 1e-30)
+        error = float(np.abs(a[key].astype(np.float64) - b[key]).max(initial=0))
+        worst[category] = max(worst.get(category, 0.0), error / tolerance)
+        assert error <= tolerance, f"{key}: differs by {error:.3g} > {tolerance:.3g}"
+    print("worst error / tolerance:", {k: round(v, 4) for k, v in sorted(worst.items())})
+    return worst
+
+
+def test_four_devices_train_as_one(runs):
+    _, _, loaded = runs
+    one, four = loaded["one"], loaded["four"]
+    assert int(one["devices"]) == 1 and int(four["devices"]) == 4
+    assert len(one["loss_grad_norm"]) == 3
+    assert_same_training(one, four)
+
+
+def test_two_processes_train_together(runs):
+    _, _, loaded = runs
+    first, second = loaded["two-0"], loaded["two-1"]
+    assert int(first["devices"]) == 4 and int(first["local_devices"]) == 2
+    for key in first:  # replicated results: the very same numbers in both processes
+        np.testing.assert_array_equal(first[key], second[key], err_msg=key)
+    assert_same_training(loaded["one"], first)
+
+
+def _resume_from_step_2(source: Path, target: Path) -> None:
+    shutil.copytree(source, target)
+    shutil.rmtree(target / "checkpoints" / "3")
+    shutil.rmtree(target / "best")  # step 3's; the resumed run saves its own
+
+
+def _path(key: str) -> str:
+    """``"['opt_state'][0].mu['x']"`` and ``"['opt_state']['0']['mu']['x']"`` -> ``opt_state/0/mu/x``."""
+    return re.sub(r"[\[\]'.]+", "/", key).strip("/")
+
+
+def test_checkpoints_restore_across_device_counts(runs):
+    """Saved on 4 devices, resumed on 1 at step 2 (and the reverse): the same step 3."""
+    import jax
+    import orbax.checkpoint as ocp
+
+    from fsjax import checkpoint
+
+    root, cache, loaded = runs
+    _resume_from_step_2(root / "four", root / "four-to-one")
+    _resume_from_step_2(root / "one", root / "one-to-four")
+    _finish([_start({"out": str(root / "four-to-one"), "dump": str(root / "four-to-one.npz"),
+                     "restored_dump": str(root / "four-to-one-restored.npz"), "resume": True},
+                    1, cache),
+             _start({"out": str(root / "one-to-four"), "dump": str(root / "one-to-four.npz"),
+                     "restored_dump": str(root / "one-to-four-restored.npz"), "resume": True,
+                     "mesh": True}, 4, cache)])
+    for source, name, devices in (("four", "four-to-one", 1), ("one", "one-to-four", 4)):
+        # the restored step-2 state is the saved one, bit for bit, placed on this device count
+        restored = dict(np.load(root / f"{name}-restored.npz"))
+        assert list(restored.pop("device_spans")) == [devices]
+        with checkpoint.manager(root / source / checkpoint.LAST, keep=5, read_only=True) as mngr:
+            target = checkpoint.local_target(root / source / checkpoint.LAST, 2)
+            saved = mngr.restore(2, args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(target)))["state"]
+        saved = {_path(jax.tree_util.keystr(p)): np.asarray(v)
+                 for p, v in jax.tree_util.tree_leaves_with_path(saved)}
+        restored = {_path(key): value for key, value in restored.items()}
+        assert set(saved) == set(restored) and int(restored["step"]) == 2
+        for key in saved:
+            np.testing.assert_array_equal(saved[key], restored[key], err_msg=key)
+        # and training goes on from there as the uninterrupted run did
+        resumed = dict(np.load(root / f"{name}.npz"))
+        assert len(resumed["loss_grad_norm"]) == 1  # only step 3 ran
+        uninterrupted = dict(loaded[source])
+        uninterrupted["loss_grad_norm"] = uninterrupted["loss_grad_norm"][2:]
+        assert_same_training(uninterrupted, resumed)
+
+
+def test_mesh_shardings_and_batch_checks():
+    """In-process (one device): shardings, FSDP specs, the batch-size check, env handling."""
+    from jax.sharding import PartitionSpec as P
+
+    from fsjax import distributed
+    from fsjax.errors import FsjaxError
+
+    assert distributed.fsdp_spec((3, 3, 16, 96), 4) == P(None, None, None, "data")
+    assert distributed.fsdp_spec((64, 3), 4) == P("data")
+    assert distributed.fsdp_spec((3, 3), 4) == P()
+    assert distributed.fsdp_spec((), 4) == P()
+    mesh = distributed.data_mesh()
+    assert "mesh data=1" in distributed.describe(mesh)
+    distributed.check_batch_size(8, mesh)
+    with pytest.raises(FsjaxError, match="not divisible by the 4 devices"):
+        distributed.check_batch_size(6, SimpleNamespace(shape={"data": 4}))
+    with pytest.raises(FsjaxError, match="--coordinator"):
+        distributed.initialize(coordinator="nohostport", num_processes=2, process_id=0)
+    with pytest.raises(FsjaxError, match="--process-id"):
+        distributed.initialize(coordinator="localhost:1", num_processes=2, process_id=5)
+    assert distributed.initialize() is False  # nothing asks for several processes
