@@ -41,10 +41,14 @@ SPACE_MARGIN = 1 << 20  # bytes beyond the arrays: metadata, the meta item
 
 
 class _QuietReadOnly(logging.Filter):
-    """Drops orbax's warning that a read-only manager is read-only (noise on every eval)."""
+    """Drops orbax's warnings that say nothing to a user on every eval: that a read-only manager
+    is read-only, and that the state item has no per-item metadata file (we restore by target)."""
+
+    NOISE = ("Given directory is read only", "Metadata file does not exist",
+             "Failed to get item metadata")
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return not record.getMessage().startswith("Given directory is read only")
+        return not record.getMessage().startswith(self.NOISE)
 
 
 logging.getLogger("absl").addFilter(_QuietReadOnly())
