@@ -283,10 +283,12 @@ def test_spec_errors(tmp_path):
         load_dataset("imagenet:/data")
     with pytest.raises(FsjaxError, match="unknown kind"):
         load_dataset(str(tmp_path))
-    with pytest.raises(FsjaxError, match="synthetic dataset not available yet"):
-        load_dataset("synthetic")
-    with pytest.raises(FsjaxError, match="synthetic dataset not available yet"):
+    with pytest.raises(FsjaxError, match="synthetic: takes no path"):
         load_dataset("synthetic:count=10")
+    with pytest.raises(FsjaxError, match="'n=0' must be an integer >= 1"):
+        load_dataset("synthetic:?n=0")
+    with pytest.raises(FsjaxError, match="unknown option.*count"):
+        load_dataset("synthetic:?count=10")
     with pytest.raises(FsjaxError, match="unknown option.*colour"):
         load_dataset(f"camvid:{tmp_path}?colour=red")
     with pytest.raises(FsjaxError, match="free=3,x"):
