@@ -29,7 +29,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import cv2
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
@@ -37,6 +36,7 @@ import pytest
 
 from fsjax import checkpoint, runlock
 from fsjax.cli import main
+from test_train import write_folder_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 STEPS = 4
@@ -47,17 +47,7 @@ TIMEOUT_S = 900
 
 def write_dataset(root: Path, n=6, height=48, width=64) -> Path:
     """A folder dataset: dark textured frames with a bright free floor below a random row."""
-    rng = np.random.default_rng(3)
-    for sub in ("images", "masks"):
-        (root / sub).mkdir(parents=True)
-    for i in range(n):
-        frame = rng.integers(0, 90, (height, width, 3)).astype(np.uint8)
-        mask = np.zeros((height, width), np.uint8)
-        row = int(rng.integers(height // 2, height - 4))
-        frame[row:] = rng.integers(160, 255, (height - row, width, 3))
-        mask[row:] = 255
-        cv2.imwrite(str(root / "images" / f"f{i}.png"), frame)
-        cv2.imwrite(str(root / "masks" / f"f{i}.png"), mask)
+    write_folder_dataset(root, n=n, height=height, width=width)
     return root
 
 

@@ -456,8 +456,9 @@ def _safe_inverse(x):
     return 1.0 / jnp.where(jnp.abs(x) < 1e-12, jnp.where(x < 0, -1e-12, 1e-12), x)
 
 
-def _box_hits(o, d, scene: Scene):
-    """Slab test of one ray against every box: ``(B,)`` entry t (inf: miss), ``(B, 3)`` normals."""
+def _box_slabs(o, d, scene: Scene):
+    """Ray ``o + t d`` in every box's local frame: slab entry/exit parameters ``t1, t2``
+    ``(B, 3)`` per axis, and the local direction ``(B, 3)``."""
     lo_o = _to_local(o[:2], scene.box_center, scene.box_yaw)           # (B, 2)
     ld = _rotate(jnp.broadcast_to(d[:2], lo_o.shape), -scene.box_yaw)  # (B, 2)
     lo = jnp.concatenate([lo_o, jnp.broadcast_to(o[2], (lo_o.shape[0], 1))], -1)
@@ -465,7 +466,12 @@ def _box_hits(o, d, scene: Scene):
     low = jnp.concatenate([-scene.box_half, scene.box_z[:, :1]], -1)
     high = jnp.concatenate([scene.box_half, scene.box_z[:, 1:]], -1)
     inv = _safe_inverse(dd)
-    t1, t2 = (low - lo) * inv, (high - lo) * inv
+    return (low - lo) * inv, (high - lo) * inv, dd
+
+
+def _box_hits(o, d, scene: Scene):
+    """Slab test of one ray against every box: ``(B,)`` entry t (inf: miss), ``(B, 3)`` normals."""
+    t1, t2, dd = _box_slabs(o, d, scene)
     near, far = jnp.minimum(t1, t2), jnp.maximum(t1, t2)
     t_near, t_far = jnp.max(near, -1), jnp.min(far, -1)
     hit = scene.box_valid & (t_near <= t_far) & (t_near > _EPS_T)
@@ -478,15 +484,7 @@ def _box_hits(o, d, scene: Scene):
 
 def _segment_blocked(o, q, scene: Scene):
     """``()`` bool: the segment from ``o`` to ``q`` (3-vectors) crosses a valid box."""
-    d = q - o
-    lo_o = _to_local(o[:2], scene.box_center, scene.box_yaw)
-    ld = _rotate(jnp.broadcast_to(d[:2], lo_o.shape), -scene.box_yaw)
-    lo = jnp.concatenate([lo_o, jnp.broadcast_to(o[2], (lo_o.shape[0], 1))], -1)
-    dd = jnp.concatenate([ld, jnp.broadcast_to(d[2], (ld.shape[0], 1))], -1)
-    low = jnp.concatenate([-scene.box_half, scene.box_z[:, :1]], -1)
-    high = jnp.concatenate([scene.box_half, scene.box_z[:, 1:]], -1)
-    inv = _safe_inverse(dd)
-    t1, t2 = (low - lo) * inv, (high - lo) * inv
+    t1, t2, _ = _box_slabs(o, q - o, scene)
     t_near = jnp.max(jnp.minimum(t1, t2), -1)
     t_far = jnp.min(jnp.maximum(t1, t2), -1)
     return jnp.any(scene.box_valid & (t_near <= t_far) & (t_near < 1.0) & (t_far > 0.0))
