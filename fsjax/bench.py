@@ -100,10 +100,12 @@ def _row(task: str, config: ModelConfig, batch: int, timing: Timing, **extra) ->
 
 
 def bench_inference(config: ModelConfig, variables, batch: int, repeats: int) -> dict:
-    """Forward pass latency (jitted ``FreespaceNet.apply``) on random inputs."""
+    """Forward pass latency on random inputs: the jitted network with its weights frozen in
+    (:func:`fsjax.model.inference_fn`, as deployed; the peers' ONNX Runtime folds its
+    constants likewise)."""
     image, aux = random_inputs(config, batch)
-    forward = jax.jit(model_lib.FreespaceNet(config).apply)
-    timing = time_fn(lambda: forward(variables, image, aux), repeats)
+    forward = jax.jit(model_lib.inference_fn(config, variables))
+    timing = time_fn(lambda: forward(image, aux), repeats)
     return _row("inference", config, batch, timing)
 
 
@@ -157,10 +159,10 @@ def bench_pipeline(config: ModelConfig, variables, batch: int, repeats: int) -> 
         return {"task": "pipeline", "impl": "fsjax", "size": config.size, "batch": batch,
                 "dtype": config.dtype, "skipped": f"fsjax.pipeline unavailable ({error})"}
     camera = CameraConfig()
-    run = pipeline.make_pipeline(config, camera)
+    run = pipeline.freeze(pipeline.make_pipeline(config, camera), variables)
     frames = np.random.default_rng(0).integers(0, 256, (batch, camera.height, camera.width, 3), np.uint8)
     frames = jnp.asarray(frames)
-    timing = time_fn(lambda: run(variables, frames), repeats)
+    timing = time_fn(lambda: run(frames), repeats)
     return _row("pipeline", config, batch, timing, frame_hw=[camera.height, camera.width])
 
 

@@ -92,7 +92,7 @@ def _train(args) -> int:
     import jax
 
     from fsjax import checkpoint, distributed, model, pretrained, train
-    from fsjax.config import TrainConfig, to_dict
+    from fsjax.config import TrainConfig
     from fsjax.data.batches import prepare, random_batches
     from fsjax.data.spec import load_dataset
 
@@ -373,8 +373,8 @@ def cmd_infer(args) -> int:
     _check_writable(out)
     if args.bag and (out / "points.bag").exists():
         raise FsjaxError(f"{out / 'points.bag'}: already exists; choose another --out or remove it")
-    variables = jax.device_put(variables)  # once, not with every batch
-    run = pipeline.make_pipeline(model_config, camera, args.border, args.points, args.blur_scale)
+    run = pipeline.freeze(pipeline.make_pipeline(model_config, camera, args.border, args.points,
+                                                 args.blur_scale), variables)
     total = args.max_frames  # video, camera: length unknown
     if kind in ("image", "folder"):
         count = 1 if kind == "image" else len(frames_lib.image_files(args.input))
@@ -389,7 +389,7 @@ def cmd_infer(args) -> int:
     try:
         started = time.perf_counter()
         shape = jax.ShapeDtypeStruct((args.batch_size, height, width, 3), np.uint8)
-        compiled = run.lower(variables, shape).compile()
+        compiled = run.lower(shape).compile()
         compile_s = time.perf_counter() - started
         bar = tqdm(total=total, desc="infer", unit="frame", file=sys.stderr, dynamic_ncols=True)
         pipeline_s = 0.0
@@ -399,7 +399,7 @@ def cmd_infer(args) -> int:
                 images = np.concatenate([images, np.zeros((args.batch_size - len(batch),)
                                                           + images.shape[1:], np.uint8)])
             tic = time.perf_counter()
-            result = jax.block_until_ready(compiled(variables, images))
+            result = jax.block_until_ready(compiled(images))
             pipeline_s += time.perf_counter() - tic
             result = jax.tree_util.tree_map(np.asarray, result)
             ranges = None

@@ -32,19 +32,9 @@ import jax.numpy as jnp
 
 from fsjax.config import ModelConfig
 from fsjax.errors import FsjaxError
-from fsjax.model import FreespaceNet, input_shapes
+from fsjax.model import inference_fn, input_shapes
 
 FORMATS = ("stablehlo", "onnx")
-
-
-def inference_fn(config: ModelConfig, variables: Any) -> Callable:
-    """``(image, aux) -> logits`` with ``variables`` closed over (aux ignored when off)."""
-    net = FreespaceNet(config)
-
-    def logits(image, aux=None):
-        return net.apply(variables, image, aux if config.aux else None)
-
-    return logits
 
 
 def _input_specs(config: ModelConfig, batch: int) -> list:

@@ -294,6 +294,24 @@ def freespace_map(logits: jax.Array) -> jax.Array:
     return (logits[..., 1] > logits[..., 0]).astype(jnp.uint8)
 
 
+def inference_fn(config: ModelConfig, variables) -> Callable:
+    """``(image, aux=None) -> logits`` with ``variables`` frozen in (``aux`` ignored when off).
+
+    Jitted, the weights become constants of the compiled program, so XLA does the weight-only
+    work once at compile time instead of every frame: batch-norm scales, the transposed
+    convolutions' kernel re-layout (:func:`fsjax.ops.conv_transpose`). This is what ONNX
+    Runtime and TensorRT do with a frozen graph; use it wherever the weights stay fixed
+    (inference, benchmarks, export). Training and evaluation across checkpoints pass the
+    variables as arguments instead (one compile for all of them).
+    """
+    net = FreespaceNet(config)
+
+    def logits(image, aux=None):
+        return net.apply(variables, image, aux if config.aux else None)
+
+    return logits
+
+
 def input_shapes(config: ModelConfig, batch: int = 1):
     """Shapes and dtypes of (image, aux) for a batch, as ``jax.ShapeDtypeStruct``s."""
     s = config.size

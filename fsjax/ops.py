@@ -168,8 +168,10 @@ def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
          padding: Padding | None = None) -> jax.Array:
     """Dense convolution; equals :func:`conv_reference`, values and gradients.
 
-    The forward pass is XLA's own convolution; the backward pass computes the kernel
-    gradient as an im2col matrix product (see ``_conv_bwd``).
+    A 1x1 stride-1 convolution is a matrix product over channels, written as one (XLA:CPU
+    runs it ~20 % faster than the same convolution; its gradients are matrix products too).
+    Otherwise the forward pass is XLA's own convolution and the backward pass computes the
+    kernel gradient as an im2col matrix product (see ``_conv_bwd``).
 
     Args:
       x: ``(B, H, W, C_in)``.
@@ -179,7 +181,10 @@ def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
       ``(B, H_out, W_out, C_out)``; ``ceil(H/stride)`` for "SAME".
     """
     padding = None if padding is None else tuple(tuple(p) for p in padding)
-    return _conv(x, kernel.astype(x.dtype), stride, dilation, padding)
+    kernel = kernel.astype(x.dtype)
+    if kernel.shape[:2] == (1, 1) and stride == 1 and padding in (None, ((0, 0), (0, 0))):
+        return jnp.einsum("bhwc,cd->bhwd", x, kernel[0, 0])
+    return _conv(x, kernel, stride, dilation, padding)
 
 
 def conv_transpose_reference(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
@@ -225,24 +230,10 @@ def phase_groups(kernel: int, stride: int) -> list[tuple[list[int], list[int], l
     return groups
 
 
-def conv_transpose(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
-    """Transposed convolution as sub-pixel convolutions; equals :func:`conv_transpose_reference`.
-
-    XLA:CPU runs a strided transposed convolution as a convolution over the input with
-    ``stride - 1`` zeros between pixels: mostly multiplications by zero, and very slow to
-    differentiate. Here each group of output phases (see :func:`phase_groups`) is one dense
-    stride-1 convolution of the input whose output channels are the phases; a
-    depth-to-space reshuffle interleaves them. Same multiply-adds as the real taps, no zeros.
-
-    Args:
-      x: ``(B, H, W, C_in)``.
-      kernel: ``(k, k, C_in, C_out)``.
-    Returns:
-      ``(B, H*stride, W*stride, C_out)``.
-    """
+def _conv_transpose_phase_groups(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
+    """Transposed convolution as one stride-1 convolution per group of output phases."""
     b, h, w, _ = x.shape
     c_out = kernel.shape[-1]
-    kernel = kernel.astype(x.dtype)
     groups = phase_groups(kernel.shape[0], stride)
     rows = []
     for phases_y, offsets_y, taps_y in groups:
@@ -259,3 +250,61 @@ def conv_transpose(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
         rows.append(jnp.concatenate(cols, axis=4))
     y = jnp.concatenate(rows, axis=3)  # (B, H, W, stride, stride, C_out)
     return y.transpose(0, 1, 3, 2, 4, 5).reshape(b, h * stride, w * stride, c_out)
+
+
+def _conv_transpose_one_window(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
+    """Transposed convolution (kernel a multiple of the stride) as one stride-1 convolution.
+
+    With ``L = k / stride`` taps per output phase, every phase reads the same ``L x L``
+    window of input pixels once its output rows are counted from a per-phase origin
+    (see :func:`conv_transpose`): one VALID convolution whose ``stride**2 * C_out`` output
+    channels are the phases, and whose kernel is the original one reshaped to
+    ``(L, stride, L, stride, C_in, C_out)`` with the phase axes reversed -- no per-tap
+    gathering of the weights.
+    """
+    b, h, w, c_in = x.shape
+    k, c_out = kernel.shape[0], kernel.shape[-1]
+    taps = k // stride
+    pad = _transpose_same_pad_before(k, stride)
+    # Output pixel o = stride*n + q, q in [q_lo, pad], reads inputs n .. n+taps-1 through kernel
+    # taps stride*d + (pad - q). Windows n run from the first whose outputs reach o = 0 to the
+    # last that reaches o = stride*size - 1; the flattened (n, q) order starts `crop` before o = 0.
+    q_lo = pad - stride + 1
+    n_first = (-q_lo) // stride
+    crop = -(stride * n_first + q_lo)
+
+    def padding(size):
+        n_last = -(-(stride * size - 1 - pad) // stride)
+        return -n_first, n_last + taps - size
+
+    sub = kernel.reshape(taps, stride, taps, stride, c_in, c_out)[:, ::-1, :, ::-1]
+    sub = sub.transpose(0, 2, 4, 1, 3, 5).reshape(taps, taps, c_in, stride * stride * c_out)
+    y = conv(x, sub, padding=(padding(h), padding(w)))
+    rows, cols = y.shape[1], y.shape[2]
+    y = y.reshape(b, rows, cols, stride, stride, c_out).transpose(0, 1, 3, 2, 4, 5)
+    y = y.reshape(b, rows * stride, cols * stride, c_out)
+    return y[:, crop:crop + h * stride, crop:crop + w * stride]
+
+
+def conv_transpose(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
+    """Transposed convolution as sub-pixel convolutions; equals :func:`conv_transpose_reference`.
+
+    XLA:CPU runs a strided transposed convolution as a convolution over the input with
+    ``stride - 1`` zeros between pixels: mostly multiplications by zero, and very slow to
+    differentiate. Here the output phases (``o = stride*m + r``) become output channels of
+    ordinary stride-1 convolutions and a depth-to-space reshuffle interleaves them: same
+    multiply-adds as the real taps, no zeros. When the kernel size is a multiple of the
+    stride (FreespaceNet's 8x8/4), all phases share one input window and it is a single
+    convolution with a reshaped kernel (:func:`_conv_transpose_one_window`); otherwise one
+    convolution per group of phases with the same input offsets (:func:`phase_groups`).
+
+    Args:
+      x: ``(B, H, W, C_in)``.
+      kernel: ``(k, k, C_in, C_out)``.
+    Returns:
+      ``(B, H*stride, W*stride, C_out)``.
+    """
+    kernel = kernel.astype(x.dtype)
+    if kernel.shape[0] == kernel.shape[1] and kernel.shape[0] % stride == 0:
+        return _conv_transpose_one_window(x, kernel, stride)
+    return _conv_transpose_phase_groups(x, kernel, stride)

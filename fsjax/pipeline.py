@@ -137,6 +137,13 @@ def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str =
     return jax.jit(jax.vmap(frame_fn, in_axes=(None, 0)))
 
 
+def freeze(pipeline_fn: Callable, variables) -> Callable:
+    """``frames -> PipelineOutput``: a pipeline from :func:`make_pipeline` with the weights
+    frozen in, jitted (has ``.lower``). XLA then does the weight-only work once at compile
+    time (see :func:`fsjax.model.inference_fn`); use it while the weights stay fixed."""
+    return jax.jit(lambda frames: pipeline_fn(variables, frames))
+
+
 def undistorter_for(camera: CameraConfig) -> preprocess.Undistorter | None:
     """The host-side Undistorter that makes frames fit ``frames_undistorted=True``, or None
     when the camera has no distortion. It keeps the camera matrix (new_K = K)."""

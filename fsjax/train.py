@@ -227,6 +227,10 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
         if saved_meta.get("model_config") != meta["model_config"]:
             raise FsjaxError(f"{out_dir}: checkpoint model config {saved_meta.get('model_config')} "
                              f"differs from the requested {meta['model_config']}")
+        if mesh is None:
+            # as a fresh state holds them (uncommitted arrays, a Python step), so the train step
+            # compiled for a fresh start (or cached from one) serves the resumed run too
+            tree = dict(jax.device_put(jax.device_get(tree)), step=int(tree["step"]))
         state = with_tree(state, tree)
         best_miou = float(saved_meta.get("best_miou", -1.0))
 

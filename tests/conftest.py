@@ -5,9 +5,27 @@ is absent, and *fail* instead when FSJAX_REQUIRE_ASSETS=1 (as CI sets it).
 """
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
+
+# One persistent XLA compilation cache for the whole session, shared with the subprocesses the
+# tests start (they inherit the environment): many tests build the same small networks afresh,
+# and XLA:CPU compiles dominate the suite's time. It starts empty each session (no stale entries
+# between versions) unless JAX_COMPILATION_CACHE_DIR is already set. Set before jax is imported.
+_SESSION_CACHE = None
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _SESSION_CACHE = tempfile.mkdtemp(prefix="fsjax-test-xla-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _SESSION_CACHE
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _SESSION_CACHE:
+        shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
+
 
 SHARED_DIR = Path(__file__).resolve().parents[1].parent / "shared"
 

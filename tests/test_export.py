@@ -32,7 +32,7 @@ def inputs():
 
 
 def _expected(config, variables, inputs):
-    return np.asarray(jax.jit(export.inference_fn(config, variables))(*inputs))
+    return np.asarray(jax.jit(model.inference_fn(config, variables))(*inputs))
 
 
 def test_stablehlo_round_trip(variables, inputs):

@@ -70,11 +70,14 @@ def test_fast_ops_and_relu6_rewrite_do_not_change_the_function():
     variables = model.init_variables(base, jax.random.PRNGKey(0))
     image = jax.random.uniform(jax.random.PRNGKey(2), (1, 32, 32, 3), minval=-1, maxval=1)
     aux = jax.random.uniform(jax.random.PRNGKey(3), (1, 16, 16, 3), minval=-1, maxval=1)
-    reference = model.FreespaceNet(ModelConfig(size=32, fast_ops=False)).apply(variables, image, aux)
+
+    def apply(config):  # jitted: one compile per variant instead of one per operation
+        return jax.jit(model.FreespaceNet(config).apply)(variables, image, aux)
+
+    reference = apply(ModelConfig(size=32, fast_ops=False))
     for config in (base, ModelConfig(size=32, relu6_as_relu=True)):
-        out = model.FreespaceNet(config).apply(variables, image, aux)
-        np.testing.assert_allclose(out, reference, atol=1e-4, rtol=1e-4)
-    bf16 = model.FreespaceNet(ModelConfig(size=32, dtype="bfloat16")).apply(variables, image, aux)
+        np.testing.assert_allclose(apply(config), reference, atol=1e-4, rtol=1e-4)
+    bf16 = apply(ModelConfig(size=32, dtype="bfloat16"))
     assert bf16.dtype == jnp.float32
     np.testing.assert_allclose(bf16, reference, atol=0.15 * float(jnp.max(jnp.abs(reference))) + 0.1)
 

@@ -33,7 +33,9 @@ def test_relu6_rewrite_equals_clip():
     np.testing.assert_array_equal(ops.relu6(x), np.clip(x, 0, 6))
 
 
-@pytest.mark.parametrize("shape,k,stride", [((2, 5, 7, 3), 8, 4), ((1, 6, 6, 4), 4, 2), ((1, 4, 4, 2), 3, 2)])
+# k a multiple of the stride: one shared-window convolution; 3/2: one convolution per phase group
+@pytest.mark.parametrize("shape,k,stride", [((2, 5, 7, 3), 8, 4), ((1, 6, 6, 4), 4, 2), ((1, 5, 4, 2), 6, 3),
+                                            ((1, 4, 4, 2), 4, 4), ((1, 4, 4, 2), 3, 2)])
 def test_subpixel_conv_transpose_equals_transposed_conv(shape, k, stride):
     kx, kk = jax.random.split(jax.random.PRNGKey(1))
     x = jax.random.normal(kx, shape)
@@ -44,13 +46,14 @@ def test_subpixel_conv_transpose_equals_transposed_conv(shape, k, stride):
     np.testing.assert_allclose(fast, plain, atol=1e-4, rtol=1e-4)
 
 
-def test_subpixel_conv_transpose_gradients_equal():
+@pytest.mark.parametrize("k,stride", [(8, 4), (3, 2)])
+def test_subpixel_conv_transpose_gradients_equal(k, stride):
     x = jax.random.normal(jax.random.PRNGKey(2), (1, 4, 4, 3))
-    kernel = jax.random.normal(jax.random.PRNGKey(3), (8, 8, 3, 2))
-    target = jax.random.normal(jax.random.PRNGKey(4), (1, 16, 16, 2))
+    kernel = jax.random.normal(jax.random.PRNGKey(3), (k, k, 3, 2))
+    target = jax.random.normal(jax.random.PRNGKey(4), (1, 4 * stride, 4 * stride, 2))
 
     def loss(fn):
-        return lambda x, k: jnp.sum((fn(x, k, 4) - target) ** 2)
+        return lambda x, k: jnp.sum((fn(x, k, stride) - target) ** 2)
 
     fast = jax.grad(loss(ops.conv_transpose), argnums=(0, 1))(x, kernel)
     plain = jax.grad(loss(ops.conv_transpose_reference), argnums=(0, 1))(x, kernel)

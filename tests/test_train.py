@@ -12,7 +12,6 @@ from fsjax import checkpoint, train
 from fsjax.cli import main
 from fsjax.config import ModelConfig, TrainConfig
 from fsjax.data.batches import random_batches
-from fsjax.errors import FsjaxError
 
 SIZE = 32
 
