@@ -292,11 +292,12 @@ def conv_transpose(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
     XLA:CPU runs a strided transposed convolution as a convolution over the input with
     ``stride - 1`` zeros between pixels: mostly multiplications by zero, and very slow to
     differentiate. Here the output phases (``o = stride*m + r``) become output channels of
-    ordinary stride-1 convolutions and a depth-to-space reshuffle interleaves them: same
-    multiply-adds as the real taps, no zeros. When the kernel size is a multiple of the
-    stride (FreespaceNet's 8x8/4), all phases share one input window and it is a single
-    convolution with a reshaped kernel (:func:`_conv_transpose_one_window`); otherwise one
-    convolution per group of phases with the same input offsets (:func:`phase_groups`).
+    ordinary stride-1 convolutions and a depth-to-space reshuffle interleaves them: only the
+    real taps are multiplied, no zeros. When the kernel size is a multiple of the stride
+    (FreespaceNet's 8x8/4), all phases share one input window and it is a single convolution
+    with a reshaped kernel (:func:`_conv_transpose_one_window`; one extra row and column of
+    windows, but one large matrix product: a training step ~7 % faster than four); otherwise
+    one convolution per group of phases with the same input offsets (:func:`phase_groups`).
 
     Args:
       x: ``(B, H, W, C_in)``.
