@@ -4,7 +4,8 @@ Table 1: 224 x 224 on each platform (the paper: Jetson TX2 CPU / GPU / TensorRT,
 table 2: 512 and 768. Here each size runs in float32 and bfloat16 (bfloat16 compute, float32
 parameters: this port's counterpart of the paper's FP16). Every figure is the median of
 ``--repeats`` timed runs after a compile call and ``--warmup`` more untimed runs
-(fsjax.bench.time_fn, jitted FreespaceNet.apply on random inputs, block_until_ready).
+(fsjax.bench.time_fn; the jitted network with its weights frozen in, fsjax.model.inference_fn,
+as `fsjax bench` and `fsjax infer` run it; random inputs, block_until_ready).
 
     python experiments/runtime.py --quick          # CI smoke run: sizes 32, 64
     python experiments/runtime.py --results        # full run (224, 512, 768) into RESULTS.md
@@ -49,9 +50,9 @@ def measure(sizes, dtypes=DTYPES, repeats: int = 10, warmup: int = 3, on_row=Non
         variables = model.init_variables(ModelConfig(size=size), jax.random.PRNGKey(0))
         for dtype in dtypes:
             config = ModelConfig(size=size, dtype=dtype)
-            forward = jax.jit(model.FreespaceNet(config).apply)
+            forward = jax.jit(model.inference_fn(config, variables))
             image, aux = bench.random_inputs(config, 1)
-            timing = bench.time_fn(lambda: forward(variables, image, aux), repeats, warmup)
+            timing = bench.time_fn(lambda: forward(image, aux), repeats, warmup)
             row = {"size": size, "dtype": dtype, "median_ms": 1e3 * timing.median_s,
                    "min_ms": 1e3 * timing.min_s, "compile_s": timing.compile_s,
                    "runs": timing.runs, "per_s": 1 / timing.median_s}
@@ -105,8 +106,9 @@ def section(rows, here, settings, argv, seconds) -> str:
         common.provenance("runtime.py", argv) + f" Total {seconds:.0f} s.",
         "",
         f"Median of {settings['repeats']} timed runs after a compile call and "
-        f"{settings['warmup'] - 1} more warm-up runs; random inputs, jitted "
-        f"`FreespaceNet.apply` (network only: no preprocessing, border or projection). "
+        f"{settings['warmup'] - 1} more warm-up runs; random inputs, the jitted network with its "
+        f"weights frozen in (`fsjax.model.inference_fn`; network only: no preprocessing, border or "
+        f"projection). "
         f"bfloat16 rows compute in bfloat16 with float32 parameters, the nearest this port has "
         f"to the paper's FP16; on a CPU without native bfloat16 it is emulated and slower.",
         "",
