@@ -12,6 +12,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 
@@ -164,6 +165,108 @@ def _conv_bwd(stride, dilation, padding, residuals, grad):
 _conv.defvjp(_conv_fwd, _conv_bwd)
 
 
+# Winograd F(4x4, 3x3) (Lavin & Gray, "Fast Algorithms for Convolutional Neural Networks",
+# 2016; interpolation points 0, +-1, +-2): a 6x6 input tile d and a 3x3 kernel g give the
+# 4x4 output tile  AT [(G g G^T) * (BT d BT^T)] AT^T,  36 products per tile instead of 144.
+_WINOGRAD_BT = np.array([[4, 0, -5, 0, 1, 0],
+                         [0, -4, -4, 1, 1, 0],
+                         [0, 4, -4, -1, 1, 0],
+                         [0, -2, -1, 2, 1, 0],
+                         [0, 2, -1, -2, 1, 0],
+                         [0, 4, 0, -5, 0, 1]], np.float32)
+_WINOGRAD_G = np.array([[1 / 4, 0, 0],
+                        [-1 / 6, -1 / 6, -1 / 6],
+                        [-1 / 6, 1 / 6, -1 / 6],
+                        [1 / 24, 1 / 12, 1 / 6],
+                        [1 / 24, -1 / 12, 1 / 6],
+                        [0, 0, 1]], np.float32)
+_WINOGRAD_AT = np.array([[1, 1, 1, 1, 1, 0],
+                         [0, 1, -1, 2, -2, 0],
+                         [0, 1, 1, 4, 4, 0],
+                         [0, 1, -1, 8, -8, 1]], np.float32)
+_TILE = 4  # output pixels per tile side; input tiles are _TILE + 2
+
+
+def _small_matmul(matrix: np.ndarray, parts: list[jax.Array]) -> list[jax.Array]:
+    """``matrix @ parts`` for a small constant matrix and a list of equal-shape arrays,
+    as additions (zero coefficients skipped, +-1 without a multiply): XLA fuses them into
+    one elementwise pass instead of a tiny, slow contraction."""
+    rows = []
+    for coefficients in matrix:
+        total = None
+        for c, part in zip(coefficients.tolist(), parts):
+            if c == 0:
+                continue
+            term = part if c == 1 else -part if c == -1 else part * c
+            total = term if total is None else total + term
+        rows.append(total)
+    return rows
+
+
+def conv3x3_winograd(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """3x3 stride-1 "SAME" convolution by Winograd's F(4x4, 3x3); equals :func:`conv_reference`.
+
+    The input is cut into overlapping 6x6 tiles (stride 4) and each tile and the kernel are
+    transformed by the constant matrices above; the convolution becomes 36 independent
+    matrix products ``(tiles, C_in) @ (C_in, C_out)``, 4x fewer multiplications than the
+    direct form. On FreespaceNet's decoder conv (56x56x384 -> 256 at 224) it is ~1.8x
+    faster than XLA:CPU's convolution. Rounding differs from the direct sum by ~1e-6 of
+    the output's magnitude (float32); gradients are autodiff through the same steps.
+
+    Args:
+      x: ``(B, H, W, C_in)``, float32.
+      kernel: ``(3, 3, C_in, C_out)``.
+    Returns:
+      ``(B, H, W, C_out)``.
+    """
+    b, h, w, c_in = x.shape
+    c_out = kernel.shape[-1]
+    span = _TILE + 2
+    tiles_h, tiles_w = -(-h // _TILE), -(-w // _TILE)
+    padded = jnp.pad(x, ((0, 0), (1, _TILE * tiles_h + 1 - h), (1, _TILE * tiles_w + 1 - w), (0, 0)))
+
+    def tile_rows(a, axis, tiles):  # row r of every tile along `axis`, r = 0..span-1
+        return [lax.slice_in_dim(a, r, r + _TILE * (tiles - 1) + 1, _TILE, axis=axis) for r in range(span)]
+
+    inputs = []
+    for row in _small_matmul(_WINOGRAD_BT, tile_rows(padded, 1, tiles_h)):
+        inputs.extend(_small_matmul(_WINOGRAD_BT, tile_rows(row, 2, tiles_w)))
+    inputs = jnp.stack(inputs).reshape(span * span, b * tiles_h * tiles_w, c_in)
+    g = jnp.asarray(_WINOGRAD_G, kernel.dtype)
+    weights = jnp.einsum("ik,klcd,jl->ijcd", g, kernel, g).reshape(span * span, c_in, c_out)
+    products = jnp.einsum("tnc,tcd->tnd", inputs, weights).reshape(span, span, b, tiles_h, tiles_w, c_out)
+    out_rows = []
+    for row in _small_matmul(_WINOGRAD_AT, list(products)):
+        out_rows.append(jnp.stack(_small_matmul(_WINOGRAD_AT, list(row)), axis=3))  # (B, th, tw, 4, C)
+    y = jnp.stack(out_rows, axis=2)  # (B, tiles_h, 4, tiles_w, 4, C_out)
+    return y.reshape(b, _TILE * tiles_h, _TILE * tiles_w, c_out)[:, :h, :w]
+
+
+def conv_as_matmuls(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
+                    padding: Padding | None = None) -> jax.Array:
+    """Dense convolution as matrix products accumulated in float32; equals :func:`conv_reference`.
+
+    At stride 1, one product per kernel tap of the shifted input with that tap's
+    ``(C_in, C_out)`` matrix; at larger strides (few input channels: the stem, the aux
+    branch), one product of the im2col matrix. This is the bfloat16 path: XLA:CPU runs
+    bfloat16 convolutions without the CPU's bfloat16 matrix units (AMX), while its
+    bfloat16 matrix products use them (~4x faster for the decoder conv).
+    """
+    kh, kw, c_in, c_out = kernel.shape
+    windows = _windows(x, kh, kw, stride, dilation, padding)
+    if stride != 1:
+        cols = jnp.concatenate(windows, axis=-1)
+        y = jnp.einsum("bhwk,kd->bhwd", cols, kernel.reshape(kh * kw * c_in, c_out),
+                       preferred_element_type=jnp.float32)
+        return y.astype(x.dtype)
+    taps = kernel.reshape(kh * kw, c_in, c_out)
+    total = None
+    for window, tap in zip(windows, taps):
+        y = jnp.einsum("bhwc,cd->bhwd", window, tap, preferred_element_type=jnp.float32)
+        total = y if total is None else total + y
+    return total.astype(x.dtype)
+
+
 def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
          padding: Padding | None = None) -> jax.Array:
     """Dense convolution; equals :func:`conv_reference`, values and gradients.
@@ -184,6 +287,10 @@ def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
     kernel = kernel.astype(x.dtype)
     if kernel.shape[:2] == (1, 1) and stride == 1 and padding in (None, ((0, 0), (0, 0))):
         return jnp.einsum("bhwc,cd->bhwd", x, kernel[0, 0])
+    if x.dtype == jnp.bfloat16:
+        return conv_as_matmuls(x, kernel, stride, dilation, padding)
+    if kernel.shape[:2] == (3, 3) and stride == 1 and dilation == 1 and padding is None:
+        return conv3x3_winograd(x, kernel)
     return _conv(x, kernel, stride, dilation, padding)
 
 

@@ -94,3 +94,51 @@ def test_depthwise_conv_gradients_equal_grouped_conv(stride, dilation):
     plain = jax.grad(loss(ops.depthwise_conv_reference), argnums=(0, 1))(x, kernel)
     for a, b in zip(fast, plain):
         np.testing.assert_allclose(a, b, atol=1e-3, rtol=1e-4)
+
+
+# Sizes that are and are not multiples of the 4x4 output tile, batch above 1, many channels
+@pytest.mark.parametrize("shape", [(1, 8, 8, 3), (2, 9, 13, 5), (1, 14, 14, 64), (1, 28, 20, 96)])
+def test_winograd_conv3x3_values_and_gradients_equal_lax(shape):
+    kx, kk, kt = jax.random.split(jax.random.PRNGKey(9), 3)
+    x = jax.random.normal(kx, shape)
+    # He-scaled weights, as in a trained network: outputs of order 1
+    kernel = jax.random.normal(kk, (3, 3, shape[-1], 7)) * np.sqrt(2.0 / (9 * shape[-1]))
+    fast = jax.jit(ops.conv3x3_winograd)(x, kernel)
+    plain = ops.conv_reference(x, kernel)
+    assert fast.shape == plain.shape
+    np.testing.assert_allclose(fast, plain, atol=1e-4, rtol=1e-4)
+    target = jax.random.normal(kt, plain.shape)
+
+    def loss(fn):
+        return lambda x, w: jnp.sum((fn(x, w) - target) ** 2)
+
+    fast = jax.jit(jax.grad(loss(ops.conv3x3_winograd), argnums=(0, 1)))(x, kernel)
+    plain = jax.grad(loss(ops.conv_reference), argnums=(0, 1))(x, kernel)
+    for a, b in zip(fast, plain):
+        np.testing.assert_allclose(a, b, atol=1e-3, rtol=1e-4)
+
+
+@pytest.mark.parametrize("shape,k,stride,dilation,padding", [
+    ((2, 9, 9, 5), 3, 1, 1, None), ((1, 12, 12, 4), 3, 1, 4, None), ((1, 10, 10, 3), 3, 2, 1, None),
+    ((1, 5, 7, 6), 2, 1, 1, ((1, 1), (0, 2)))])
+def test_conv_as_matmuls_equals_lax(shape, k, stride, dilation, padding):
+    kx, kk = jax.random.split(jax.random.PRNGKey(10))
+    x = jax.random.normal(kx, shape)
+    kernel = jax.random.normal(kk, (k, k, shape[-1], 6))
+    np.testing.assert_allclose(ops.conv_as_matmuls(x, kernel, stride, dilation, padding),
+                               ops.conv_reference(x, kernel, stride, dilation, padding), atol=1e-4, rtol=1e-4)
+
+
+def test_bfloat16_conv_matches_lax_bfloat16_conv():
+    # The bfloat16 path (matrix products, float32 accumulation) rounds no worse than XLA's own
+    # bfloat16 convolution: both within bfloat16's resolution of the float32 result.
+    kx, kk = jax.random.split(jax.random.PRNGKey(11))
+    x = jax.random.normal(kx, (1, 16, 16, 32))
+    kernel = jax.random.normal(kk, (3, 3, 32, 16)) / np.sqrt(9 * 32)
+    exact = ops.conv_reference(x, kernel)
+    fast = ops.conv(x.astype(jnp.bfloat16), kernel.astype(jnp.bfloat16))
+    plain = ops.conv_reference(x.astype(jnp.bfloat16), kernel.astype(jnp.bfloat16))
+    assert fast.dtype == jnp.bfloat16
+    fast_error = float(jnp.max(jnp.abs(fast.astype(jnp.float32) - exact)))
+    plain_error = float(jnp.max(jnp.abs(plain.astype(jnp.float32) - exact)))
+    assert fast_error <= max(plain_error, 2.0 ** -8 * float(jnp.max(jnp.abs(exact))))
