@@ -148,9 +148,12 @@ class ConvBN(nn.Module):
         else:
             x = Conv(self.features, self.kernel_size, self.stride, use_bias=False, fast=self.config.fast_ops,
                      dtype=dtype, name="conv")(x)
+        # Normalisation in float32 whatever the compute dtype (mixed precision); the
+        # activation goes on in the compute dtype.
         x = nn.BatchNorm(use_running_average=not train, momentum=BN_MOMENTUM, epsilon=BN_EPSILON,
-                         dtype=dtype, name="bn")(x)
-        return ops.relu6(x, self.config.relu6_as_relu) if self.activation else x
+                         dtype=jnp.float32, name="bn")(x)
+        x = ops.relu6(x, self.config.relu6_as_relu) if self.activation else x
+        return x.astype(dtype)
 
 
 class InvertedResidual(nn.Module):

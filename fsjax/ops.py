@@ -78,12 +78,15 @@ def depthwise_conv_reference(x: jax.Array, kernel: jax.Array, stride: int = 1,
 
 def _depthwise_shifted(x: jax.Array, kernel: jax.Array, stride: int, dilation: int) -> jax.Array:
     kh, kw = kernel.shape[:2]
-    weights = kernel.astype(x.dtype).reshape(kh * kw, -1)
+    # bfloat16 inputs are summed in float32 (as the matrix products accumulate): rounding every
+    # partial sum to bfloat16 is less accurate and, on CPU, a convert pair per operation.
+    acc = jnp.promote_types(x.dtype, jnp.float32)
+    weights = kernel.astype(acc).reshape(kh * kw, -1)
     windows = _windows(x, kh, kw, stride, dilation)
-    total = windows[0] * weights[0]
+    total = windows[0].astype(acc) * weights[0]
     for window, weight in zip(windows[1:], weights[1:]):
-        total = total + window * weight
-    return total
+        total = total + window.astype(acc) * weight
+    return total.astype(x.dtype)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
