@@ -206,6 +206,45 @@ def _small_matmul(matrix: np.ndarray, parts: list[jax.Array]) -> list[jax.Array]
     return rows
 
 
+def _winograd_tiles(x: jax.Array) -> jax.Array:
+    """The transformed 6x6 input tiles ``BT d BT^T`` of the zero-padded input:
+    ``(36, B * tiles_h * tiles_w, C)``, index ``6*row + column`` of the transformed tile."""
+    b, h, w, c = x.shape
+    span = _TILE + 2
+    tiles_h, tiles_w = -(-h // _TILE), -(-w // _TILE)
+    padded = jnp.pad(x, ((0, 0), (1, _TILE * tiles_h + 1 - h), (1, _TILE * tiles_w + 1 - w), (0, 0)))
+
+    def tile_rows(a, axis, tiles):  # row r of every tile along `axis`, r = 0..span-1
+        return [lax.slice_in_dim(a, r, r + _TILE * (tiles - 1) + 1, _TILE, axis=axis) for r in range(span)]
+
+    tiles = []
+    for row in _small_matmul(_WINOGRAD_BT, tile_rows(padded, 1, tiles_h)):
+        tiles.extend(_small_matmul(_WINOGRAD_BT, tile_rows(row, 2, tiles_w)))
+    return jnp.stack(tiles).reshape(span * span, b * tiles_h * tiles_w, c)
+
+
+def _winograd_weights(kernel: jax.Array) -> jax.Array:
+    """``G g G^T`` per channel pair: ``(36, C_in, C_out)``."""
+    g = jnp.asarray(_WINOGRAD_G, kernel.dtype)
+    return jnp.einsum("ik,klcd,jl->ijcd", g, kernel, g).reshape(-1, *kernel.shape[2:])
+
+
+def _winograd_forward(x: jax.Array, kernel: jax.Array) -> tuple[jax.Array, jax.Array]:
+    b, h, w, _ = x.shape
+    c_out = kernel.shape[-1]
+    span = _TILE + 2
+    tiles_h, tiles_w = -(-h // _TILE), -(-w // _TILE)
+    tiles = _winograd_tiles(x)
+    products = jnp.einsum("tnc,tcd->tnd", tiles, _winograd_weights(kernel))
+    products = products.reshape(span, span, b, tiles_h, tiles_w, c_out)
+    out_rows = []
+    for row in _small_matmul(_WINOGRAD_AT, list(products)):
+        out_rows.append(jnp.stack(_small_matmul(_WINOGRAD_AT, list(row)), axis=3))  # (B, th, tw, 4, C)
+    y = jnp.stack(out_rows, axis=2)  # (B, tiles_h, 4, tiles_w, 4, C_out)
+    return y.reshape(b, _TILE * tiles_h, _TILE * tiles_w, c_out)[:, :h, :w], tiles
+
+
+@jax.custom_vjp
 def conv3x3_winograd(x: jax.Array, kernel: jax.Array) -> jax.Array:
     """3x3 stride-1 "SAME" convolution by Winograd's F(4x4, 3x3); equals :func:`conv_reference`.
 
@@ -214,7 +253,8 @@ def conv3x3_winograd(x: jax.Array, kernel: jax.Array) -> jax.Array:
     matrix products ``(tiles, C_in) @ (C_in, C_out)``, 4x fewer multiplications than the
     direct form. On FreespaceNet's decoder conv (56x56x384 -> 256 at 224) it is ~1.8x
     faster than XLA:CPU's convolution. Rounding differs from the direct sum by ~1e-6 of
-    the output's magnitude (float32); gradients are autodiff through the same steps.
+    the output's magnitude (float32). Gradients stay in the Winograd domain
+    (``_winograd_bwd``).
 
     Args:
       x: ``(B, H, W, C_in)``, float32.
@@ -222,27 +262,37 @@ def conv3x3_winograd(x: jax.Array, kernel: jax.Array) -> jax.Array:
     Returns:
       ``(B, H, W, C_out)``.
     """
-    b, h, w, c_in = x.shape
-    c_out = kernel.shape[-1]
-    span = _TILE + 2
+    return _winograd_forward(x, kernel)[0]
+
+
+def _winograd_fwd(x, kernel):
+    y, tiles = _winograd_forward(x, kernel)
+    return y, (tiles, kernel)
+
+
+def _winograd_bwd(residuals, grad):
+    tiles, kernel = residuals
+    b, h, w, c_out = grad.shape
     tiles_h, tiles_w = -(-h // _TILE), -(-w // _TILE)
-    padded = jnp.pad(x, ((0, 0), (1, _TILE * tiles_h + 1 - h), (1, _TILE * tiles_w + 1 - w), (0, 0)))
+    # Adjoint of the output transform: each 4x4 gradient tile g -> AT^T g AT (6x6).
+    padded = jnp.pad(grad, ((0, 0), (0, _TILE * tiles_h - h), (0, _TILE * tiles_w - w), (0, 0)))
+    padded = padded.reshape(b, tiles_h, _TILE, tiles_w, _TILE, c_out)
+    grad_products = []
+    for row in _small_matmul(_WINOGRAD_AT.T, [padded[:, :, a] for a in range(_TILE)]):
+        grad_products.extend(_small_matmul(_WINOGRAD_AT.T, [row[:, :, :, a] for a in range(_TILE)]))
+    grad_products = jnp.stack(grad_products).reshape(len(grad_products), -1, c_out)
+    # Kernel gradient: 36 products tiles^T @ grad_products, back through G -- no im2col matrix.
+    grad_weights = jnp.einsum("tnc,tnd->tcd", tiles, grad_products)
+    span = _TILE + 2
+    g = jnp.asarray(_WINOGRAD_G, grad_weights.dtype)
+    grad_kernel = jnp.einsum("ik,ijcd,jl->klcd", g, grad_weights.reshape(span, span, *grad_weights.shape[1:]), g)
+    # Input gradient: at stride 1 with symmetric padding, the same convolution of the output
+    # gradient with the kernel turned 180 degrees and its channel axes swapped.
+    grad_x = _winograd_forward(grad, jnp.swapaxes(kernel[::-1, ::-1], 2, 3))[0]
+    return grad_x, grad_kernel.astype(kernel.dtype)
 
-    def tile_rows(a, axis, tiles):  # row r of every tile along `axis`, r = 0..span-1
-        return [lax.slice_in_dim(a, r, r + _TILE * (tiles - 1) + 1, _TILE, axis=axis) for r in range(span)]
 
-    inputs = []
-    for row in _small_matmul(_WINOGRAD_BT, tile_rows(padded, 1, tiles_h)):
-        inputs.extend(_small_matmul(_WINOGRAD_BT, tile_rows(row, 2, tiles_w)))
-    inputs = jnp.stack(inputs).reshape(span * span, b * tiles_h * tiles_w, c_in)
-    g = jnp.asarray(_WINOGRAD_G, kernel.dtype)
-    weights = jnp.einsum("ik,klcd,jl->ijcd", g, kernel, g).reshape(span * span, c_in, c_out)
-    products = jnp.einsum("tnc,tcd->tnd", inputs, weights).reshape(span, span, b, tiles_h, tiles_w, c_out)
-    out_rows = []
-    for row in _small_matmul(_WINOGRAD_AT, list(products)):
-        out_rows.append(jnp.stack(_small_matmul(_WINOGRAD_AT, list(row)), axis=3))  # (B, th, tw, 4, C)
-    y = jnp.stack(out_rows, axis=2)  # (B, tiles_h, 4, tiles_w, 4, C_out)
-    return y.reshape(b, _TILE * tiles_h, _TILE * tiles_w, c_out)[:, :h, :w]
+conv3x3_winograd.defvjp(_winograd_fwd, _winograd_bwd)
 
 
 def conv_as_matmuls(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
@@ -270,6 +320,29 @@ def conv_as_matmuls(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: 
     return total.astype(x.dtype)
 
 
+@jax.custom_vjp
+def _pointwise(x: jax.Array, matrix: jax.Array) -> jax.Array:
+    """1x1 convolution ``(B, H, W, C_in) @ (C_in, C_out)``."""
+    return jnp.einsum("bhwc,cd->bhwd", x, matrix)
+
+
+def _pointwise_fwd(x, matrix):
+    return _pointwise(x, matrix), (x, matrix)
+
+
+def _pointwise_bwd(residuals, grad):
+    x, matrix = residuals
+    grad_x = jnp.einsum("bhwd,cd->bhwc", grad, matrix)
+    # Written as (input^T) @ grad, XLA transposes the input (C_in is small in MobileNetV2's
+    # expansions); left to autodiff it transposes the wider gradient instead, fused with
+    # batch norm's backward pass into one slow strided write (~2x slower training layers).
+    grad_matrix = x.reshape(-1, x.shape[-1]).T @ grad.reshape(-1, grad.shape[-1])
+    return grad_x, grad_matrix.astype(matrix.dtype)
+
+
+_pointwise.defvjp(_pointwise_fwd, _pointwise_bwd)
+
+
 def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
          padding: Padding | None = None) -> jax.Array:
     """Dense convolution; equals :func:`conv_reference`, values and gradients.
@@ -289,7 +362,7 @@ def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
     padding = None if padding is None else tuple(tuple(p) for p in padding)
     kernel = kernel.astype(x.dtype)
     if kernel.shape[:2] == (1, 1) and stride == 1 and padding in (None, ((0, 0), (0, 0))):
-        return jnp.einsum("bhwc,cd->bhwd", x, kernel[0, 0])
+        return _pointwise(x, kernel[0, 0])
     if x.dtype == jnp.bfloat16:
         return conv_as_matmuls(x, kernel, stride, dilation, padding)
     if kernel.shape[:2] == (3, 3) and stride == 1 and dilation == 1 and padding is None:
