@@ -217,10 +217,11 @@ def _winograd_tiles(x: jax.Array) -> jax.Array:
     def tile_rows(a, axis, tiles):  # row r of every tile along `axis`, r = 0..span-1
         return [lax.slice_in_dim(a, r, r + _TILE * (tiles - 1) + 1, _TILE, axis=axis) for r in range(span)]
 
-    tiles = []
-    for row in _small_matmul(_WINOGRAD_BT, tile_rows(padded, 1, tiles_h)):
-        tiles.extend(_small_matmul(_WINOGRAD_BT, tile_rows(row, 2, tiles_w)))
-    return jnp.stack(tiles).reshape(span * span, b * tiles_h * tiles_w, c)
+    # Rows first, all six stacked into one array, then columns: two fused passes (transforming
+    # each of the 36 outputs on its own is ~2x slower).
+    rows = jnp.stack(_small_matmul(_WINOGRAD_BT, tile_rows(padded, 1, tiles_h)))  # (6, B, th, W+2, C)
+    tiles = jnp.stack(_small_matmul(_WINOGRAD_BT, tile_rows(rows, 3, tiles_w)), axis=1)  # (6, 6, B, th, tw, C)
+    return tiles.reshape(span * span, b * tiles_h * tiles_w, c)
 
 
 def _winograd_weights(kernel: jax.Array) -> jax.Array:
@@ -252,8 +253,8 @@ def conv3x3_winograd(x: jax.Array, kernel: jax.Array) -> jax.Array:
     transformed by the constant matrices above; the convolution becomes 36 independent
     matrix products ``(tiles, C_in) @ (C_in, C_out)``, 4x fewer multiplications than the
     direct form. On FreespaceNet's decoder conv (56x56x384 -> 256 at 224) it is ~1.8x
-    faster than XLA:CPU's convolution. Rounding differs from the direct sum by ~1e-6 of
-    the output's magnitude (float32). Gradients stay in the Winograd domain
+    faster than XLA:CPU's convolution. Rounding differs from the direct sum by up to ~2e-5
+    of the largest output (float32, 384 input channels; ~3e-6 typical). Gradients stay in the Winograd domain
     (``_winograd_bwd``).
 
     Args:
