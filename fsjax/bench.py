@@ -7,7 +7,9 @@ each result through an optional callback as it lands and returns everything as o
 
 Peers (a PyTorch transcription, ONNX Runtime on the exported model) live outside the
 package, in ``experiments/peers``; the suite takes them as :class:`Peer` objects and pairs
-each peer figure with the fsjax figure of the same task, size, batch and dtype.
+each peer figure with the fsjax figure of the same task, size, batch and dtype. fsjax and
+its peers on one case are timed interleaved (:func:`time_fns`): on a shared, noisy machine
+their ratio is then far steadier than their absolute times.
 """
 
 from __future__ import annotations
@@ -39,22 +41,37 @@ class Timing:
     runs: int
 
 
+def time_fns(fns: dict[str, Callable[[], Any]], repeats: int = 10, warmup: int = 1) -> dict[str, Timing]:
+    """Time several ``fn()`` (each returns arrays to wait on) *interleaved*: a first call of
+    each, ``warmup - 1`` more untimed rounds, then ``repeats`` rounds that run every function
+    once (the order rotating each round), so that a machine slowing down or speeding up
+    mid-run moves all of them alike and their ratios stay fair. Median per function."""
+    if repeats < 1:
+        raise ValueError("repeats must be at least 1")
+    names = list(fns)
+    compile_s = {}
+    for name in names:
+        start = time.perf_counter()
+        jax.block_until_ready(fns[name]())
+        compile_s[name] = time.perf_counter() - start
+    for _ in range(max(warmup - 1, 0)):
+        for name in names:
+            jax.block_until_ready(fns[name]())
+    times: dict[str, list[float]] = {name: [] for name in names}
+    for round_index in range(repeats):
+        shift = round_index % len(names)
+        for name in names[shift:] + names[:shift]:
+            start = time.perf_counter()
+            jax.block_until_ready(fns[name]())
+            times[name].append(time.perf_counter() - start)
+    return {name: Timing(compile_s[name], statistics.median(times[name]), min(times[name]), repeats)
+            for name in names}
+
+
 def time_fn(fn: Callable[[], Any], repeats: int = 10, warmup: int = 1) -> Timing:
     """Time ``fn()`` (which returns arrays to wait on): a first call, ``warmup - 1`` more
     untimed calls, then the median of ``repeats`` timed calls."""
-    if repeats < 1:
-        raise ValueError("repeats must be at least 1")
-    start = time.perf_counter()
-    jax.block_until_ready(fn())
-    compile_s = time.perf_counter() - start
-    for _ in range(max(warmup - 1, 0)):
-        jax.block_until_ready(fn())
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - start)
-    return Timing(compile_s, statistics.median(times), min(times), repeats)
+    return time_fns({"fn": fn}, repeats, warmup)["fn"]
 
 
 def machine_info() -> dict:
@@ -99,19 +116,22 @@ def _row(task: str, config: ModelConfig, batch: int, timing: Timing, **extra) ->
             "per_s": batch / timing.median_s, **extra}
 
 
-def bench_inference(config: ModelConfig, variables, batch: int, repeats: int) -> dict:
-    """Forward pass latency on random inputs: the jitted network with its weights frozen in
+def inference_runner(config: ModelConfig, variables, batch: int) -> Callable[[], Any]:
+    """One forward pass on random inputs: the jitted network with its weights frozen in
     (:func:`fsjax.model.inference_fn`, as deployed; the peers' ONNX Runtime folds its
     constants likewise)."""
     image, aux = random_inputs(config, batch)
     forward = jax.jit(model_lib.inference_fn(config, variables))
-    timing = time_fn(lambda: forward(image, aux), repeats)
-    return _row("inference", config, batch, timing)
+    return lambda: forward(image, aux)
 
 
-def bench_train(config: ModelConfig, variables, batch: int, repeats: int) -> dict:
-    """Training throughput: the jitted train step of :mod:`fsjax.train` (Adam, the paper's
-    loss, no augmentation), images per second in ``per_s``."""
+def bench_inference(config: ModelConfig, variables, batch: int, repeats: int) -> dict:
+    """Forward pass latency (:func:`inference_runner`)."""
+    return _row("inference", config, batch, time_fn(inference_runner(config, variables, batch), repeats))
+
+
+def train_runner(config: ModelConfig, variables, batch: int) -> Callable[[], Any]:
+    """One jitted train step of :mod:`fsjax.train` (Adam, the paper's loss, no augmentation)."""
     from fsjax import train
 
     train_config = TrainConfig(batch_size=batch, augment=False)
@@ -127,7 +147,12 @@ def bench_train(config: ModelConfig, variables, batch: int, repeats: int) -> dic
         holder["state"], metrics = step(holder["state"], images, labels)
         return metrics["loss"]
 
-    return _row("train", config, batch, time_fn(run, repeats))
+    return run
+
+
+def bench_train(config: ModelConfig, variables, batch: int, repeats: int) -> dict:
+    """Training throughput (:func:`train_runner`), images per second in ``per_s``."""
+    return _row("train", config, batch, time_fn(train_runner(config, variables, batch), repeats))
 
 
 def bench_border(config: ModelConfig, batch: int, repeats: int, method: str = "polar",
@@ -186,17 +211,56 @@ class PeerUnavailable(RuntimeError):
     """A peer cannot run here (package missing, compiler failure); the message says why."""
 
 
-def bench_peer(peer: Peer, config: ModelConfig, variables, batch: int, repeats: int) -> dict:
-    """Time one peer; a peer that fails to build or run gives a row with ``skipped``."""
-    row = {"task": peer.task, "impl": peer.name, "size": config.size, "batch": batch, "dtype": peer.dtype}
-    try:
-        run = peer.make(config, variables, batch)
-        timing = time_fn(run, repeats)
-    except Exception as error:  # report and carry on: one broken peer must not stop the suite
-        message = str(error).strip().splitlines()[0] if str(error).strip() else ""
-        return {**row, "skipped": f"{type(error).__name__}: {message}"[:300]}
+def _peer_row(peer: Peer, config: ModelConfig, batch: int) -> dict:
+    return {"task": peer.task, "impl": peer.name, "size": config.size, "batch": batch, "dtype": peer.dtype}
+
+
+def _skipped(error: Exception) -> str:
+    message = str(error).strip().splitlines()[0] if str(error).strip() else ""
+    return f"{type(error).__name__}: {message}"[:300]
+
+
+def _timed_row(row: dict, timing: Timing, batch: int) -> dict:
     return {**row, "median_ms": 1e3 * timing.median_s, "min_ms": 1e3 * timing.min_s,
             "compile_s": timing.compile_s, "runs": timing.runs, "per_s": batch / timing.median_s}
+
+
+def bench_peer(peer: Peer, config: ModelConfig, variables, batch: int, repeats: int) -> dict:
+    """Time one peer alone; a peer that fails to build or run gives a row with ``skipped``."""
+    row = _peer_row(peer, config, batch)
+    try:
+        timing = time_fn(peer.make(config, variables, batch), repeats)
+    except Exception as error:  # report and carry on: one broken peer must not stop the suite
+        return {**row, "skipped": _skipped(error)}
+    return _timed_row(row, timing, batch)
+
+
+def bench_with_peers(task: str, fsjax_run: Callable[[], Any], peers: Sequence[Peer], config: ModelConfig,
+                     variables, batch: int, repeats: int) -> list[dict]:
+    """fsjax and every peer of ``task`` on one case, timed interleaved (:func:`time_fns`):
+    the fsjax row first, then one row per peer (``skipped`` where it cannot build or run)."""
+    runs: dict[str, Callable[[], Any]] = {"fsjax": fsjax_run}
+    skipped: dict[str, str] = {}
+    first_call_s: dict[str, float] = {}
+    for peer in peers:
+        try:
+            run = peer.make(config, variables, batch)
+            start = time.perf_counter()
+            jax.block_until_ready(run())  # fails here, not in the middle of the timed rounds
+            first_call_s[peer.name] = time.perf_counter() - start
+            runs[peer.name] = run
+        except Exception as error:  # report and carry on: one broken peer must not stop the suite
+            skipped[peer.name] = _skipped(error)
+    timings = time_fns(runs, repeats)
+    rows = [_row(task, config, batch, timings["fsjax"])]
+    for peer in peers:
+        row = _peer_row(peer, config, batch)
+        if peer.name in skipped:
+            rows.append({**row, "skipped": skipped[peer.name]})
+        else:
+            timing = dataclasses.replace(timings[peer.name], compile_s=first_call_s[peer.name])
+            rows.append(_timed_row(row, timing, batch))
+    return rows
 
 
 def add_ratios(rows: Sequence[dict]) -> None:
@@ -264,24 +328,25 @@ def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (
             for batch in batches:
                 if max_pixels is not None and batch * size * size > max_pixels:
                     continue
-                record(bench_inference(config, variables, batch, repeats))
-                for peer in peers:
-                    if peer.task == "inference" and peer.dtype == dtype:
-                        record(bench_peer(peer, config, variables, batch, repeats))
+                case_peers = [p for p in peers if p.task == "inference" and p.dtype == dtype]
+                for row in bench_with_peers("inference", inference_runner(config, variables, batch), case_peers,
+                                            config, variables, batch, repeats):
+                    record(row)
     if train_size is not None:
         config = ModelConfig(size=train_size)
         variables = model_lib.init_variables(config, jax.random.PRNGKey(0))
-        record(bench_train(config, variables, train_batch, repeats))
-        for peer in peers:
-            if peer.task == "train":
-                record(bench_peer(peer, config, variables, train_batch, repeats))
+        case_peers = [p for p in peers if p.task == "train"]
+        for row in bench_with_peers("train", train_runner(config, variables, train_batch), case_peers,
+                                    config, variables, train_batch, repeats):
+            record(row)
     if pipeline:
         config = ModelConfig(size=sizes[0])
         variables = model_lib.init_variables(config, jax.random.PRNGKey(0))
         record(bench_pipeline(config, variables, 1, repeats))
         record(bench_border(config, 1, repeats))
     settings = {"repeats": repeats, "threads": os.cpu_count(),
-                "timing": "median of repeats after a first (compile) call; block_until_ready"}
+                "timing": "median of repeats after a first (compile) call; block_until_ready; "
+                          "fsjax and its peers interleaved, one run each per round"}
     return {"machine": machine_info(), "settings": settings, "results": rows, "targets": check_targets(rows)}
 
 

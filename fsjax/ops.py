@@ -188,6 +188,9 @@ _WINOGRAD_AT = np.array([[1, 1, 1, 1, 1, 0],
                          [0, 1, 1, 4, 4, 0],
                          [0, 1, -1, 8, -8, 1]], np.float32)
 _TILE = 4  # output pixels per tile side; input tiles are _TILE + 2
+# Below this many tiles (batch 1 at 14x14: 16) the 36 transformed weight matrices, 4x the
+# kernel's size, cost more to read than the multiplications saved: XLA's convolution is used.
+_WINOGRAD_MIN_TILES = 64
 
 
 def _small_matmul(matrix: np.ndarray, parts: list[jax.Array]) -> list[jax.Array]:
@@ -366,7 +369,8 @@ def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
         return _pointwise(x, kernel[0, 0])
     if x.dtype == jnp.bfloat16:
         return conv_as_matmuls(x, kernel, stride, dilation, padding)
-    if kernel.shape[:2] == (3, 3) and stride == 1 and dilation == 1 and padding is None:
+    if (kernel.shape[:2] == (3, 3) and stride == 1 and dilation == 1 and padding is None
+            and x.shape[0] * -(-x.shape[1] // _TILE) * -(-x.shape[2] // _TILE) >= _WINOGRAD_MIN_TILES):
         return conv3x3_winograd(x, kernel)
     return _conv(x, kernel, stride, dilation, padding)
 

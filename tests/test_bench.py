@@ -33,6 +33,17 @@ def test_time_fn_counts_runs_and_separates_the_first_call():
         bench.time_fn(lambda: None, repeats=0)
 
 
+def test_time_fns_interleaves_the_functions_round_by_round():
+    calls = []
+    fns = {name: (lambda name=name: calls.append(name) or jax.numpy.ones(2)) for name in "abc"}
+    timings = bench.time_fns(fns, repeats=3)
+    assert set(timings) == set("abc") and all(t.runs == 3 for t in timings.values())
+    first, rounds = calls[:3], calls[3:]
+    assert first == list("abc")  # the first (compile) calls, then one call of each per round
+    assert [sorted(rounds[i:i + 3]) for i in range(0, 9, 3)] == [list("abc")] * 3
+    assert rounds[:3] != rounds[3:6]  # the order rotates, so no function always runs first
+
+
 def test_suite_reports_every_figure_with_peer_ratios():
     peers = [bench.Peer("numpy", "inference", "float32", _numpy_peer),
              bench.Peer("broken", "inference", "float32", _broken_peer),
