@@ -44,8 +44,12 @@ class Timing:
 def time_fns(fns: dict[str, Callable[[], Any]], repeats: int = 10, warmup: int = 1) -> dict[str, Timing]:
     """Time several ``fn()`` (each returns arrays to wait on) *interleaved*: a first call of
     each, ``warmup - 1`` more untimed rounds, then ``repeats`` rounds that run every function
-    once (the order rotating each round), so that a machine slowing down or speeding up
-    mid-run moves all of them alike and their ratios stay fair. Median per function."""
+    (the order rotating each round), so that a machine slowing down or speeding up mid-run
+    moves all of them alike and their ratios stay fair. Median per function.
+
+    With several functions, each timed call follows an untimed call of the same function:
+    the figure is the steady state of back-to-back frames (weights in cache, worker threads
+    awake), not a run just after another runtime has evicted both."""
     if repeats < 1:
         raise ValueError("repeats must be at least 1")
     names = list(fns)
@@ -61,6 +65,8 @@ def time_fns(fns: dict[str, Callable[[], Any]], repeats: int = 10, warmup: int =
     for round_index in range(repeats):
         shift = round_index % len(names)
         for name in names[shift:] + names[:shift]:
+            if len(names) > 1:
+                jax.block_until_ready(fns[name]())
             start = time.perf_counter()
             jax.block_until_ready(fns[name]())
             times[name].append(time.perf_counter() - start)

@@ -351,10 +351,15 @@ def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
          padding: Padding | None = None) -> jax.Array:
     """Dense convolution; equals :func:`conv_reference`, values and gradients.
 
-    A 1x1 stride-1 convolution is a matrix product over channels, written as one (XLA:CPU
-    runs it ~20 % faster than the same convolution; its gradients are matrix products too).
-    Otherwise the forward pass is XLA's own convolution and the backward pass computes the
-    kernel gradient as an im2col matrix product (see ``_conv_bwd``).
+    Which formulation runs, first match:
+
+    * 1x1, stride 1: one matrix product over channels (XLA:CPU runs it ~20 % faster than the
+      same convolution), kernel gradient as ``input^T @ grad`` (``_pointwise_bwd``).
+    * bfloat16 input, or at most 4 input and 32 output channels: :func:`conv_as_matmuls`.
+    * 3x3, stride 1, no dilation, "SAME", at least ``_WINOGRAD_MIN_TILES`` 4x4 output tiles:
+      :func:`conv3x3_winograd`.
+    * otherwise XLA's own convolution, with the kernel gradient as one im2col matrix
+      product (``_conv_bwd``).
 
     Args:
       x: ``(B, H, W, C_in)``.
@@ -367,7 +372,9 @@ def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
     kernel = kernel.astype(x.dtype)
     if kernel.shape[:2] == (1, 1) and stride == 1 and padding in (None, ((0, 0), (0, 0))):
         return _pointwise(x, kernel[0, 0])
-    if x.dtype == jnp.bfloat16:
+    if x.dtype == jnp.bfloat16 or (x.shape[-1] <= 4 and kernel.shape[-1] <= 32):
+        # bfloat16: matrix products use the AMX units. A few channels in and out (MobileNetV2's
+        # stem, 3 -> 32): one im2col product is ~1.5x faster than XLA:CPU's convolution.
         return conv_as_matmuls(x, kernel, stride, dilation, padding)
     if (kernel.shape[:2] == (3, 3) and stride == 1 and dilation == 1 and padding is None
             and x.shape[0] * -(-x.shape[1] // _TILE) * -(-x.shape[2] // _TILE) >= _WINOGRAD_MIN_TILES):

@@ -38,8 +38,8 @@ def test_time_fns_interleaves_the_functions_round_by_round():
     fns = {name: (lambda name=name: calls.append(name) or jax.numpy.ones(2)) for name in "abc"}
     timings = bench.time_fns(fns, repeats=3)
     assert set(timings) == set("abc") and all(t.runs == 3 for t in timings.values())
-    first, rounds = calls[:3], calls[3:]
-    assert first == list("abc")  # the first (compile) calls, then one call of each per round
+    first, rounds = calls[:3], calls[3::2]  # rounds: an untimed call before each timed one
+    assert first == list("abc") and calls[3::2] == calls[4::2]
     assert [sorted(rounds[i:i + 3]) for i in range(0, 9, 3)] == [list("abc")] * 3
     assert rounds[:3] != rounds[3:6]  # the order rotates, so no function always runs first
 

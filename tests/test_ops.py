@@ -61,8 +61,11 @@ def test_subpixel_conv_transpose_gradients_equal(k, stride):
         np.testing.assert_allclose(a, b, atol=1e-3, rtol=1e-4)
 
 
+# Through ops.conv's dispatch: XLA's conv (few tiles), im2col (3 channels in), dilation,
+# 1x1 matmul, and Winograd (64 tiles)
 @pytest.mark.parametrize("shape,k,stride,dilation", [
-    ((2, 9, 9, 5), 3, 1, 1), ((1, 10, 10, 3), 3, 2, 1), ((1, 12, 12, 4), 3, 1, 4), ((2, 6, 6, 7), 1, 1, 1)])
+    ((2, 9, 9, 5), 3, 1, 1), ((1, 10, 10, 3), 3, 2, 1), ((1, 12, 12, 4), 3, 1, 4), ((2, 6, 6, 7), 1, 1, 1),
+    ((1, 32, 32, 16), 3, 1, 1)])
 def test_conv_values_and_gradients_equal_lax(shape, k, stride, dilation):
     kx, kk, kt = jax.random.split(jax.random.PRNGKey(5), 3)
     x = jax.random.normal(kx, shape)
