@@ -62,10 +62,9 @@ def test_subpixel_conv_transpose_gradients_equal(k, stride):
 
 
 # Through ops.conv's dispatch: XLA's conv (few tiles), im2col (3 channels in), dilation,
-# 1x1 matmul, and Winograd (64 tiles)
+# 1x1 matmul (Winograd's dispatch: test_conv_dispatch_picks_winograd_for_large_maps)
 @pytest.mark.parametrize("shape,k,stride,dilation", [
-    ((2, 9, 9, 5), 3, 1, 1), ((1, 10, 10, 3), 3, 2, 1), ((1, 12, 12, 4), 3, 1, 4), ((2, 6, 6, 7), 1, 1, 1),
-    ((1, 32, 32, 16), 3, 1, 1)])
+    ((2, 9, 9, 5), 3, 1, 1), ((1, 10, 10, 3), 3, 2, 1), ((1, 12, 12, 4), 3, 1, 4), ((2, 6, 6, 7), 1, 1, 1)])
 def test_conv_values_and_gradients_equal_lax(shape, k, stride, dilation):
     kx, kk, kt = jax.random.split(jax.random.PRNGKey(5), 3)
     x = jax.random.normal(kx, shape)
@@ -145,3 +144,11 @@ def test_bfloat16_conv_matches_lax_bfloat16_conv():
     fast_error = float(jnp.max(jnp.abs(fast.astype(jnp.float32) - exact)))
     plain_error = float(jnp.max(jnp.abs(plain.astype(jnp.float32) - exact)))
     assert fast_error <= max(plain_error, 2.0 ** -8 * float(jnp.max(jnp.abs(exact))))
+
+
+def test_conv_dispatch_picks_winograd_for_large_maps():
+    kernel = jax.random.normal(jax.random.PRNGKey(12), (3, 3, 8, 4)) / np.sqrt(72)
+    large = jax.random.normal(jax.random.PRNGKey(13), (1, 32, 32, 8))  # 64 tiles of 4x4
+    small = large[:, :28, :28]  # 49 tiles: XLA's convolution
+    np.testing.assert_array_equal(ops.conv(large, kernel), ops.conv3x3_winograd(large, kernel))
+    np.testing.assert_array_equal(ops.conv(small, kernel), ops.conv_reference(small, kernel))
