@@ -63,7 +63,8 @@ class ModelConfig:
       aux: use the auxiliary Sobel/Laplacian input branch (paper ablation).
       pyramid: use the atrous pyramid (paper ablation); off = a single 3x3 conv.
       relu6_as_relu: write ReLU6 as relu(x) - relu(x - 6), the paper's TensorRT rewrite.
-      dtype: compute dtype, "float32" or "bfloat16" (parameters stay float32).
+      dtype: compute dtype, "float32" or "bfloat16" (parameters stay float32; batch norm and
+        the sums of products accumulate in float32 either way).
       fast_ops: use the fast layer formulations of fsjax.ops (numerically equal).
     """
 

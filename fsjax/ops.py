@@ -447,52 +447,48 @@ def _conv_transpose_phase_groups(x: jax.Array, kernel: jax.Array, stride: int) -
     return y.transpose(0, 1, 3, 2, 4, 5).reshape(b, h * stride, w * stride, c_out)
 
 
-def _conv_transpose_one_window(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
-    """Transposed convolution (kernel a multiple of the stride) as one stride-1 convolution.
+def _conv_transpose_overlap_add(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
+    """Transposed convolution (kernel a multiple of the stride) as one matrix product and an
+    overlap-add ("col2im"): every input pixel times all ``k*k`` taps in one
+    ``(pixels, C_in) @ (C_in, k*k*C_out)`` product -- exactly the multiplications the layer
+    needs -- then each pixel's ``k x k`` block is added into the output at stride ``stride``.
 
-    With ``L = k / stride`` taps per output phase, every phase reads the same ``L x L``
-    window of input pixels once its output rows are counted from a per-phase origin
-    (see :func:`conv_transpose`): one VALID convolution whose ``stride**2 * C_out`` output
-    channels are the phases, and whose kernel is the original one reshaped to
-    ``(L, stride, L, stride, C_in, C_out)`` with the phase axes reversed -- no per-tap
-    gathering of the weights.
+    With ``L = k / stride``, tap ``(stride*l + a)`` of input block ``i`` lands on output
+    block ``i + l``, phase ``a``: the overlap-add is ``L*L`` shifted (padded) additions of
+    whole blocks, then a depth-to-space reshape and the "SAME" crop.
     """
-    b, h, w, c_in = x.shape
+    b, h, w, _ = x.shape
     k, c_out = kernel.shape[0], kernel.shape[-1]
     taps = k // stride
-    pad = _transpose_same_pad_before(k, stride)
-    # Output pixel o = stride*n + q, q in [q_lo, pad], reads inputs n .. n+taps-1 through kernel
-    # taps stride*d + (pad - q). Windows n run from the first whose outputs reach o = 0 to the
-    # last that reaches o = stride*size - 1; the flattened (n, q) order starts `crop` before o = 0.
-    q_lo = pad - stride + 1
-    n_first = (-q_lo) // stride
-    crop = -(stride * n_first + q_lo)
-
-    def padding(size):
-        n_last = -(-(stride * size - 1 - pad) // stride)
-        return -n_first, n_last + taps - size
-
-    sub = kernel.reshape(taps, stride, taps, stride, c_in, c_out)[:, ::-1, :, ::-1]
-    sub = sub.transpose(0, 2, 4, 1, 3, 5).reshape(taps, taps, c_in, stride * stride * c_out)
-    y = conv(x, sub, padding=(padding(h), padding(w)))
-    rows, cols = y.shape[1], y.shape[2]
-    y = y.reshape(b, rows, cols, stride, stride, c_out).transpose(0, 1, 3, 2, 4, 5)
-    y = y.reshape(b, rows * stride, cols * stride, c_out)
-    return y[:, crop:crop + h * stride, crop:crop + w * stride]
+    # lax.conv_transpose's "SAME" form: input pixel i, kernel tap t -> output stride*i + pad - t;
+    # with the kernel turned 180 degrees, tap t' -> stride*i + t' - crop.
+    crop = k - 1 - _transpose_same_pad_before(k, stride)
+    acc = jnp.promote_types(x.dtype, jnp.float32)  # bfloat16: products and sums in float32
+    blocks = jnp.einsum("bhwc,klcd->bhwkld", x, kernel[::-1, ::-1], preferred_element_type=acc)
+    blocks = blocks.reshape(b, h, w, taps, stride, taps, stride, c_out)
+    y = None
+    for l_row in range(taps):
+        for l_col in range(taps):
+            part = jnp.pad(blocks[:, :, :, l_row, :, l_col],
+                           ((0, 0), (l_row, taps - 1 - l_row), (l_col, taps - 1 - l_col), (0, 0), (0, 0), (0, 0)))
+            y = part if y is None else y + part
+    rows, cols = h + taps - 1, w + taps - 1
+    y = y.transpose(0, 1, 3, 2, 4, 5).reshape(b, rows * stride, cols * stride, c_out)
+    return y[:, crop:crop + h * stride, crop:crop + w * stride].astype(x.dtype)
 
 
 def conv_transpose(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
-    """Transposed convolution as sub-pixel convolutions; equals :func:`conv_transpose_reference`.
+    """Transposed convolution without the zeros; equals :func:`conv_transpose_reference`.
 
     XLA:CPU runs a strided transposed convolution as a convolution over the input with
     ``stride - 1`` zeros between pixels: mostly multiplications by zero, and very slow to
-    differentiate. Here the output phases (``o = stride*m + r``) become output channels of
-    ordinary stride-1 convolutions and a depth-to-space reshuffle interleaves them: only the
-    real taps are multiplied, no zeros. When the kernel size is a multiple of the stride
-    (FreespaceNet's 8x8/4), all phases share one input window and it is a single convolution
-    with a reshaped kernel (:func:`_conv_transpose_one_window`; one extra row and column of
-    windows, but one large matrix product: a training step ~7 % faster than four); otherwise
-    one convolution per group of phases with the same input offsets (:func:`phase_groups`).
+    differentiate. When the kernel size is a multiple of the stride (FreespaceNet's 8x8/4) it
+    is one matrix product and an overlap-add (:func:`_conv_transpose_overlap_add`: exactly
+    the layer's multiplications; 224 inference ~4 ms faster than one shared-window
+    convolution over the phases, training the same). Otherwise the output phases
+    (``o = stride*m + r``) become output channels of one ordinary stride-1 convolution per
+    group of phases with the same input offsets (:func:`phase_groups`), interleaved by a
+    depth-to-space reshuffle.
 
     Args:
       x: ``(B, H, W, C_in)``.
@@ -502,5 +498,5 @@ def conv_transpose(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
     """
     kernel = kernel.astype(x.dtype)
     if kernel.shape[0] == kernel.shape[1] and kernel.shape[0] % stride == 0:
-        return _conv_transpose_one_window(x, kernel, stride)
+        return _conv_transpose_overlap_add(x, kernel, stride)
     return _conv_transpose_phase_groups(x, kernel, stride)

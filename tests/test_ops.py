@@ -33,7 +33,7 @@ def test_relu6_rewrite_equals_clip():
     np.testing.assert_array_equal(ops.relu6(x), np.clip(x, 0, 6))
 
 
-# k a multiple of the stride: one shared-window convolution; 3/2: one convolution per phase group
+# k a multiple of the stride: one product + overlap-add; 3/2: one convolution per phase group
 @pytest.mark.parametrize("shape,k,stride", [((2, 5, 7, 3), 8, 4), ((1, 6, 6, 4), 4, 2), ((1, 5, 4, 2), 6, 3),
                                             ((1, 4, 4, 2), 4, 4), ((1, 4, 4, 2), 3, 2)])
 def test_subpixel_conv_transpose_equals_transposed_conv(shape, k, stride):
