@@ -447,6 +447,44 @@ def _conv_transpose_phase_groups(x: jax.Array, kernel: jax.Array, stride: int) -
     return y.transpose(0, 1, 3, 2, 4, 5).reshape(b, h * stride, w * stride, c_out)
 
 
+# Largest overlap-add block array (B*H*W*k*k*C_out values; 2**23 floats = 32 MiB).
+_OVERLAP_ADD_MAX_VALUES = 2 ** 23
+
+
+def _conv_transpose_one_window(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
+    """Transposed convolution (kernel a multiple of the stride) as one stride-1 convolution.
+
+    With ``L = k / stride`` taps per output phase, every phase reads the same ``L x L``
+    window of input pixels once its output rows are counted from a per-phase origin
+    (see :func:`conv_transpose`): one VALID convolution whose ``stride**2 * C_out`` output
+    channels are the phases, and whose kernel is the original one reshaped to
+    ``(L, stride, L, stride, C_in, C_out)`` with the phase axes reversed -- no per-tap
+    gathering of the weights.
+    """
+    b, h, w, c_in = x.shape
+    k, c_out = kernel.shape[0], kernel.shape[-1]
+    taps = k // stride
+    pad = _transpose_same_pad_before(k, stride)
+    # Output pixel o = stride*n + q, q in [q_lo, pad], reads inputs n .. n+taps-1 through kernel
+    # taps stride*d + (pad - q). Windows n run from the first whose outputs reach o = 0 to the
+    # last that reaches o = stride*size - 1; the flattened (n, q) order starts `crop` before o = 0.
+    q_lo = pad - stride + 1
+    n_first = (-q_lo) // stride
+    crop = -(stride * n_first + q_lo)
+
+    def padding(size):
+        n_last = -(-(stride * size - 1 - pad) // stride)
+        return -n_first, n_last + taps - size
+
+    sub = kernel.reshape(taps, stride, taps, stride, c_in, c_out)[:, ::-1, :, ::-1]
+    sub = sub.transpose(0, 2, 4, 1, 3, 5).reshape(taps, taps, c_in, stride * stride * c_out)
+    y = conv(x, sub, padding=(padding(h), padding(w)))
+    rows, cols = y.shape[1], y.shape[2]
+    y = y.reshape(b, rows, cols, stride, stride, c_out).transpose(0, 1, 3, 2, 4, 5)
+    y = y.reshape(b, rows * stride, cols * stride, c_out)
+    return y[:, crop:crop + h * stride, crop:crop + w * stride]
+
+
 def _conv_transpose_overlap_add(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
     """Transposed convolution (kernel a multiple of the stride) as one matrix product and an
     overlap-add ("col2im"): every input pixel times all ``k*k`` taps in one
@@ -482,13 +520,20 @@ def conv_transpose(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
 
     XLA:CPU runs a strided transposed convolution as a convolution over the input with
     ``stride - 1`` zeros between pixels: mostly multiplications by zero, and very slow to
-    differentiate. When the kernel size is a multiple of the stride (FreespaceNet's 8x8/4) it
-    is one matrix product and an overlap-add (:func:`_conv_transpose_overlap_add`: exactly
-    the layer's multiplications; 224 inference ~4 ms faster than one shared-window
-    convolution over the phases, training the same). Otherwise the output phases
-    (``o = stride*m + r``) become output channels of one ordinary stride-1 convolution per
-    group of phases with the same input offsets (:func:`phase_groups`), interleaved by a
-    depth-to-space reshuffle.
+    differentiate. When the kernel size is a multiple of the stride (FreespaceNet's 8x8/4):
+
+    * small layers: one matrix product and an overlap-add
+      (:func:`_conv_transpose_overlap_add`: exactly the layer's multiplications; at 224 the
+      feature upsampling is ~20 % faster than the shared-window form);
+    * once its per-pixel blocks pass ``_OVERLAP_ADD_MAX_VALUES`` values (512 and up, or
+      training batches), one stride-1 convolution over a shared window
+      (:func:`_conv_transpose_one_window`): the blocks no longer fit in cache and the
+      overlap-add's memory traffic costs more than the window's extra row and column
+      (~25 % slower at 512 and 768).
+
+    Otherwise the output phases (``o = stride*m + r``) become output channels of one ordinary
+    stride-1 convolution per group of phases with the same input offsets
+    (:func:`phase_groups`), interleaved by a depth-to-space reshuffle.
 
     Args:
       x: ``(B, H, W, C_in)``.
@@ -497,6 +542,10 @@ def conv_transpose(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
       ``(B, H*stride, W*stride, C_out)``.
     """
     kernel = kernel.astype(x.dtype)
-    if kernel.shape[0] == kernel.shape[1] and kernel.shape[0] % stride == 0:
-        return _conv_transpose_overlap_add(x, kernel, stride)
+    b, h, w, _ = x.shape
+    k, c_out = kernel.shape[0], kernel.shape[-1]
+    if kernel.shape[0] == kernel.shape[1] and k % stride == 0:
+        if b * h * w * k * k * c_out <= _OVERLAP_ADD_MAX_VALUES:
+            return _conv_transpose_overlap_add(x, kernel, stride)
+        return _conv_transpose_one_window(x, kernel, stride)
     return _conv_transpose_phase_groups(x, kernel, stride)

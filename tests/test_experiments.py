@@ -1,5 +1,5 @@
-"""experiments/ablation.py, runtime.py, figures.py and common.py: the --quick runs, their
-tables and RESULTS.md sections (written into tmp_path, never into the repository's)."""
+"""experiments/ablation.py, runtime.py, figures.py, stage_times.py and common.py: the --quick
+runs, their tables and RESULTS.md sections (written into tmp_path, never into the repository's)."""
 
 import importlib.util
 import json
@@ -97,6 +97,18 @@ def test_runtime_quick_tables(tmp_path, capsys):
     assert "| GTX 1080Ti (paper) | FP32 | – | 21 | 38 |" in text  # the 32 column has no paper figure
     printed = capsys.readouterr().out
     assert "(fsjax, 32)" in printed and "(fsjax) | float32 |" in printed
+
+
+def test_stage_times_chain_reproduces_the_network(capsys):
+    stage_times = load("stage_times")
+    assert stage_times.main(["--size", "32", "--repeats", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["max_abs_diff"] <= 1e-4  # the stages, chained, are the network
+    assert list(result["ms"]) == ["backbone", "head", "pyramid", "upsample_features", "aux branch",
+                                  "concatenate", "decoder_conv", "classifier+upsample", "whole network"]
+    assert all(ms > 0 for ms in result["ms"].values())
+    assert stage_times.main(["--size", "33"]) == 2
+    assert "size" in capsys.readouterr().err
 
 
 def test_figures_quick_writes_pngs(camvid_dir, tmp_path):

@@ -33,21 +33,39 @@ def test_relu6_rewrite_equals_clip():
     np.testing.assert_array_equal(ops.relu6(x), np.clip(x, 0, 6))
 
 
-# k a multiple of the stride: one product + overlap-add; 3/2: one convolution per phase group
-@pytest.mark.parametrize("shape,k,stride", [((2, 5, 7, 3), 8, 4), ((1, 6, 6, 4), 4, 2), ((1, 5, 4, 2), 6, 3),
-                                            ((1, 4, 4, 2), 4, 4), ((1, 4, 4, 2), 3, 2)])
-def test_subpixel_conv_transpose_equals_transposed_conv(shape, k, stride):
+# k a multiple of the stride: overlap-add and shared-window forms; 3/2: phase groups
+TRANSPOSE_FORMS = {"dispatch": ops.conv_transpose, "overlap_add": ops._conv_transpose_overlap_add,
+                   "one_window": ops._conv_transpose_one_window, "phase_groups": ops._conv_transpose_phase_groups}
+
+
+TRANSPOSE_CASES = [((2, 5, 7, 3), 8, 4), ((1, 6, 6, 4), 4, 2), ((1, 5, 4, 2), 6, 3), ((1, 4, 4, 2), 4, 4),
+                   ((1, 4, 4, 2), 3, 2)]
+
+
+@pytest.mark.parametrize("form,shape,k,stride", [
+    (form, shape, k, stride) for shape, k, stride in TRANSPOSE_CASES for form in TRANSPOSE_FORMS
+    if k % stride == 0 or form in ("dispatch", "phase_groups")])
+def test_subpixel_conv_transpose_equals_transposed_conv(form, shape, k, stride):
     kx, kk = jax.random.split(jax.random.PRNGKey(1))
     x = jax.random.normal(kx, shape)
     kernel = jax.random.normal(kk, (k, k, shape[-1], 5))
-    fast = ops.conv_transpose(x, kernel, stride)
+    fast = TRANSPOSE_FORMS[form](x, kernel, stride)
     plain = ops.conv_transpose_reference(x, kernel, stride)
     assert fast.shape == plain.shape == (shape[0], shape[1] * stride, shape[2] * stride, 5)
     np.testing.assert_allclose(fast, plain, atol=1e-4, rtol=1e-4)
 
 
-@pytest.mark.parametrize("k,stride", [(8, 4), (3, 2)])
-def test_subpixel_conv_transpose_gradients_equal(k, stride):
+def test_conv_transpose_dispatch_by_block_size(monkeypatch):
+    x = jax.random.normal(jax.random.PRNGKey(5), (1, 3, 3, 2))
+    kernel = jax.random.normal(jax.random.PRNGKey(6), (8, 8, 2, 3))
+    np.testing.assert_array_equal(ops.conv_transpose(x, kernel, 4), ops._conv_transpose_overlap_add(x, kernel, 4))
+    monkeypatch.setattr(ops, "_OVERLAP_ADD_MAX_VALUES", 3 * 3 * 8 * 8 * 3 - 1)  # one value too many
+    np.testing.assert_array_equal(ops.conv_transpose(x, kernel, 4), ops._conv_transpose_one_window(x, kernel, 4))
+
+
+@pytest.mark.parametrize("form,k,stride", [("overlap_add", 8, 4), ("one_window", 8, 4), ("phase_groups", 8, 4),
+                                           ("dispatch", 3, 2)])
+def test_subpixel_conv_transpose_gradients_equal(form, k, stride):
     x = jax.random.normal(jax.random.PRNGKey(2), (1, 4, 4, 3))
     kernel = jax.random.normal(jax.random.PRNGKey(3), (k, k, 3, 2))
     target = jax.random.normal(jax.random.PRNGKey(4), (1, 4 * stride, 4 * stride, 2))
@@ -55,7 +73,7 @@ def test_subpixel_conv_transpose_gradients_equal(k, stride):
     def loss(fn):
         return lambda x, k: jnp.sum((fn(x, k, stride) - target) ** 2)
 
-    fast = jax.grad(loss(ops.conv_transpose), argnums=(0, 1))(x, kernel)
+    fast = jax.grad(loss(TRANSPOSE_FORMS[form]), argnums=(0, 1))(x, kernel)
     plain = jax.grad(loss(ops.conv_transpose_reference), argnums=(0, 1))(x, kernel)
     for a, b in zip(fast, plain):
         np.testing.assert_allclose(a, b, atol=1e-3, rtol=1e-4)
