@@ -109,8 +109,9 @@ def section(rows, here, settings, argv, seconds) -> str:
         f"{settings['warmup'] - 1} more warm-up runs; random inputs, the jitted network with its "
         f"weights frozen in (`fsjax.model.inference_fn`; network only: no preprocessing, border or "
         f"projection). "
-        f"bfloat16 rows compute in bfloat16 with float32 parameters, the nearest this port has "
-        f"to the paper's FP16; on a CPU without native bfloat16 it is emulated and slower.",
+        f"bfloat16 rows multiply in bfloat16 (float32 parameters, sums and batch norm), the "
+        f"nearest this port has to the paper's FP16; its speed depends on bfloat16 matrix units "
+        f"(this CPU has AMX; without them it is emulated and slower than float32).",
         "",
         f"Table 1, {first} x {first} (the paper's platforms at 224):",
         "",
