@@ -54,3 +54,17 @@ def camvid_dir() -> Path:
 @pytest.fixture
 def assets_dir() -> Path:
     return require_shared("assets")
+
+
+# The slowest test files (measured with --durations), scheduled first: with
+# `--dist loadfile` each file runs whole on one worker, so starting the long ones early keeps a
+# long file from being the last thing left running on one core while the other idles.
+_SLOW_FIRST = ("test_distributed.py", "test_train.py", "test_demo.py", "test_faults.py", "test_experiments.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    def rank(item):
+        name = item.path.name
+        return _SLOW_FIRST.index(name) if name in _SLOW_FIRST else len(_SLOW_FIRST)
+
+    items.sort(key=rank)  # stable: the order within and among the other files is kept
