@@ -115,11 +115,14 @@ def random_inputs(config: ModelConfig, batch: int, seed: int = 0):
     return image, aux
 
 
+def _timed_row(row: dict, timing: Timing, batch: int) -> dict:
+    return {**row, "median_ms": 1e3 * timing.median_s, "min_ms": 1e3 * timing.min_s,
+            "compile_s": timing.compile_s, "runs": timing.runs, "per_s": batch / timing.median_s}
+
+
 def _row(task: str, config: ModelConfig, batch: int, timing: Timing, **extra) -> dict:
-    return {"task": task, "impl": "fsjax", "size": config.size, "batch": batch, "dtype": config.dtype,
-            "median_ms": 1e3 * timing.median_s, "min_ms": 1e3 * timing.min_s,
-            "compile_s": timing.compile_s, "runs": timing.runs,
-            "per_s": batch / timing.median_s, **extra}
+    row = {"task": task, "impl": "fsjax", "size": config.size, "batch": batch, "dtype": config.dtype}
+    return {**_timed_row(row, timing, batch), **extra}
 
 
 def inference_runner(config: ModelConfig, variables, batch: int) -> Callable[[], Any]:
@@ -224,21 +227,6 @@ def _peer_row(peer: Peer, config: ModelConfig, batch: int) -> dict:
 def _skipped(error: Exception) -> str:
     message = str(error).strip().splitlines()[0] if str(error).strip() else ""
     return f"{type(error).__name__}: {message}"[:300]
-
-
-def _timed_row(row: dict, timing: Timing, batch: int) -> dict:
-    return {**row, "median_ms": 1e3 * timing.median_s, "min_ms": 1e3 * timing.min_s,
-            "compile_s": timing.compile_s, "runs": timing.runs, "per_s": batch / timing.median_s}
-
-
-def bench_peer(peer: Peer, config: ModelConfig, variables, batch: int, repeats: int) -> dict:
-    """Time one peer alone; a peer that fails to build or run gives a row with ``skipped``."""
-    row = _peer_row(peer, config, batch)
-    try:
-        timing = time_fn(peer.make(config, variables, batch), repeats)
-    except Exception as error:  # report and carry on: one broken peer must not stop the suite
-        return {**row, "skipped": _skipped(error)}
-    return _timed_row(row, timing, batch)
 
 
 def bench_with_peers(task: str, fsjax_run: Callable[[], Any], peers: Sequence[Peer], config: ModelConfig,
