@@ -40,7 +40,8 @@ def stage_functions(config: ModelConfig, variables) -> list[tuple[str, callable]
         return {"params": params[name], **({"batch_stats": stats[name]} if name in stats else {})}
 
     def backbone(s):
-        return {**s, "x": fsmodel.MobileNetV2Features(fsmodel.FEATURE_BLOCKS, config).apply(sub("backbone"), s["image"])}
+        features = fsmodel.MobileNetV2Features(fsmodel.FEATURE_BLOCKS, config)
+        return {**s, "x": features.apply(sub("backbone"), s["image"])}
 
     def head(s):
         x = s["x"]
@@ -62,7 +63,8 @@ def stage_functions(config: ModelConfig, variables) -> list[tuple[str, callable]
         return {"x": jnp.concatenate([s["x"], s["a"].astype(s["x"].dtype)], axis=-1)}
 
     def decoder(s):
-        return {"x": nn.relu(fsmodel.Conv(256, 3, fast=config.fast_ops, dtype=dtype).apply(sub("decoder_conv"), s["x"]))}
+        conv = fsmodel.Conv(256, 3, fast=config.fast_ops, dtype=dtype)
+        return {"x": nn.relu(conv.apply(sub("decoder_conv"), s["x"]))}
 
     def tail(s):
         x = fsmodel.Conv(2, 1, fast=config.fast_ops, dtype=dtype).apply(sub("classifier"), s["x"])

@@ -187,10 +187,16 @@ _WINOGRAD_AT = np.array([[1, 1, 1, 1, 1, 0],
                          [0, 1, -1, 2, -2, 0],
                          [0, 1, 1, 4, 4, 0],
                          [0, 1, -1, 8, -8, 1]], np.float32)
-_TILE = 4  # output pixels per tile side; input tiles are _TILE + 2
+_TILE = 4  # output pixels per tile side
+_SPAN = _TILE + 2  # input pixels per tile side
 # Below this many tiles (batch 1 at 14x14: 16) the 36 transformed weight matrices, 4x the
 # kernel's size, cost more to read than the multiplications saved: XLA's convolution is used.
 _WINOGRAD_MIN_TILES = 64
+
+
+def _tile_counts(h: int, w: int) -> tuple[int, int]:
+    """4x4 output tiles along each axis, the last ones padded."""
+    return -(-h // _TILE), -(-w // _TILE)
 
 
 def _small_matmul(matrix: np.ndarray, parts: list[jax.Array]) -> list[jax.Array]:
@@ -213,18 +219,17 @@ def _winograd_tiles(x: jax.Array) -> jax.Array:
     """The transformed 6x6 input tiles ``BT d BT^T`` of the zero-padded input:
     ``(36, B * tiles_h * tiles_w, C)``, index ``6*row + column`` of the transformed tile."""
     b, h, w, c = x.shape
-    span = _TILE + 2
-    tiles_h, tiles_w = -(-h // _TILE), -(-w // _TILE)
+    tiles_h, tiles_w = _tile_counts(h, w)
     padded = jnp.pad(x, ((0, 0), (1, _TILE * tiles_h + 1 - h), (1, _TILE * tiles_w + 1 - w), (0, 0)))
 
-    def tile_rows(a, axis, tiles):  # row r of every tile along `axis`, r = 0..span-1
-        return [lax.slice_in_dim(a, r, r + _TILE * (tiles - 1) + 1, _TILE, axis=axis) for r in range(span)]
+    def tile_rows(a, axis, tiles):  # row r of every tile along `axis`, r = 0.._SPAN - 1
+        return [lax.slice_in_dim(a, r, r + _TILE * (tiles - 1) + 1, _TILE, axis=axis) for r in range(_SPAN)]
 
     # Rows first, all six stacked into one array, then columns: two fused passes (transforming
     # each of the 36 outputs on its own is ~2x slower).
     rows = jnp.stack(_small_matmul(_WINOGRAD_BT, tile_rows(padded, 1, tiles_h)))  # (6, B, th, W+2, C)
     tiles = jnp.stack(_small_matmul(_WINOGRAD_BT, tile_rows(rows, 3, tiles_w)), axis=1)  # (6, 6, B, th, tw, C)
-    return tiles.reshape(span * span, b * tiles_h * tiles_w, c)
+    return tiles.reshape(_SPAN * _SPAN, b * tiles_h * tiles_w, c)
 
 
 def _winograd_weights(kernel: jax.Array) -> jax.Array:
@@ -236,11 +241,10 @@ def _winograd_weights(kernel: jax.Array) -> jax.Array:
 def _winograd_forward(x: jax.Array, kernel: jax.Array) -> tuple[jax.Array, jax.Array]:
     b, h, w, _ = x.shape
     c_out = kernel.shape[-1]
-    span = _TILE + 2
-    tiles_h, tiles_w = -(-h // _TILE), -(-w // _TILE)
+    tiles_h, tiles_w = _tile_counts(h, w)
     tiles = _winograd_tiles(x)
     products = jnp.einsum("tnc,tcd->tnd", tiles, _winograd_weights(kernel))
-    products = products.reshape(span, span, b, tiles_h, tiles_w, c_out)
+    products = products.reshape(_SPAN, _SPAN, b, tiles_h, tiles_w, c_out)
     out_rows = []
     for row in _small_matmul(_WINOGRAD_AT, list(products)):
         out_rows.append(jnp.stack(_small_matmul(_WINOGRAD_AT, list(row)), axis=3))  # (B, th, tw, 4, C)
@@ -277,7 +281,7 @@ def _winograd_fwd(x, kernel):
 def _winograd_bwd(residuals, grad):
     tiles, kernel = residuals
     b, h, w, c_out = grad.shape
-    tiles_h, tiles_w = -(-h // _TILE), -(-w // _TILE)
+    tiles_h, tiles_w = _tile_counts(h, w)
     # Adjoint of the output transform: each 4x4 gradient tile g -> AT^T g AT (6x6).
     padded = jnp.pad(grad, ((0, 0), (0, _TILE * tiles_h - h), (0, _TILE * tiles_w - w), (0, 0)))
     padded = padded.reshape(b, tiles_h, _TILE, tiles_w, _TILE, c_out)
@@ -287,9 +291,9 @@ def _winograd_bwd(residuals, grad):
     grad_products = jnp.stack(grad_products).reshape(len(grad_products), -1, c_out)
     # Kernel gradient: 36 products tiles^T @ grad_products, back through G -- no im2col matrix.
     grad_weights = jnp.einsum("tnc,tnd->tcd", tiles, grad_products)
-    span = _TILE + 2
     g = jnp.asarray(_WINOGRAD_G, grad_weights.dtype)
-    grad_kernel = jnp.einsum("ik,ijcd,jl->klcd", g, grad_weights.reshape(span, span, *grad_weights.shape[1:]), g)
+    grad_weights = grad_weights.reshape(_SPAN, _SPAN, *grad_weights.shape[1:])
+    grad_kernel = jnp.einsum("ik,ijcd,jl->klcd", g, grad_weights, g)
     # Input gradient: at stride 1 with symmetric padding, the same convolution of the output
     # gradient with the kernel turned 180 degrees and its channel axes swapped.
     grad_x = _winograd_forward(grad, jnp.swapaxes(kernel[::-1, ::-1], 2, 3))[0]
@@ -377,7 +381,7 @@ def conv(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
         # stem, 3 -> 32): one im2col product is ~1.5x faster than XLA:CPU's convolution.
         return conv_as_matmuls(x, kernel, stride, dilation, padding)
     if (kernel.shape[:2] == (3, 3) and stride == 1 and dilation == 1 and padding is None
-            and x.shape[0] * -(-x.shape[1] // _TILE) * -(-x.shape[2] // _TILE) >= _WINOGRAD_MIN_TILES):
+            and x.shape[0] * np.prod(_tile_counts(*x.shape[1:3])) >= _WINOGRAD_MIN_TILES):
         return conv3x3_winograd(x, kernel)
     return _conv(x, kernel, stride, dilation, padding)
 
