@@ -10,11 +10,16 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Mapping, TypeVar
 
+import numpy as np
+
 from fsjax.errors import FsjaxError
 
 T = TypeVar("T")
 
 DTYPES = ("float32", "bfloat16")
+# Fields that older checkpoints store and that are no longer part of a config; read and dropped.
+# ModelConfig.fast_ops: the kernel choice is now the machine's (fsjax.model.select_kernels).
+RETIRED_FIELDS = {"ModelConfig": ("fast_ops",)}
 
 
 def to_dict(config: Any) -> dict:
@@ -31,6 +36,7 @@ def from_dict(cls: type[T], values: Mapping[str, Any], where: str = "config") ->
       where: what the dict came from (a file name), used in error messages.
     """
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    values = {k: v for k, v in values.items() if k not in RETIRED_FIELDS.get(cls.__name__, ())}
     unknown = sorted(set(values) - set(fields))
     if unknown:
         raise FsjaxError(f"{where}: unknown field(s) {', '.join(unknown)} for {cls.__name__}; "
@@ -65,7 +71,6 @@ class ModelConfig:
       relu6_as_relu: write ReLU6 as relu(x) - relu(x - 6), the paper's TensorRT rewrite.
       dtype: compute dtype, "float32" or "bfloat16" (parameters stay float32; batch norm and
         the sums of products accumulate in float32 either way).
-      fast_ops: use the fast layer formulations of fsjax.ops (numerically equal).
     """
 
     size: int = 224
@@ -73,7 +78,6 @@ class ModelConfig:
     pyramid: bool = True
     relu6_as_relu: bool = False
     dtype: str = "float32"
-    fast_ops: bool = True
 
     def __post_init__(self):
         if self.size < 32 or self.size % 16:
@@ -97,6 +101,56 @@ DISTORTION_MODELS = tuple(DISTORTION_COEFFICIENTS)
 DEFAULT_CAMERA_WIDTH = 640
 DEFAULT_CAMERA_HEIGHT = 480
 DEFAULT_FOCAL_PX = 500.0
+
+
+def check_camera_matrix(values, field: str, prefix: str = "camera calibration: ") -> tuple:
+    """The one check of a camera matrix, wherever it comes from (a calibration YAML, a ROS
+    CameraInfo's K, an OpenCV undistorter): 3x3 (or 9 numbers, row-major, as camera_info stores
+    it), finite, positive focal lengths, no skew, last row ``0 0 1``.
+
+    Returns ``(fx, fy, cx, cy)`` floats; raises FsjaxError ``"{prefix}field '{field}' ..."``.
+    """
+    try:
+        k = np.asarray(values, np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise FsjaxError(f"{prefix}field '{field}' must be a 3x3 matrix of numbers") from None
+    if k.size != 9:
+        raise FsjaxError(f"{prefix}field '{field}' must be a 3x3 matrix (9 numbers), got "
+                         f"shape {np.shape(values)}")
+    for index, name in ((0, "fx"), (4, "fy")):
+        if not k[index] > 0:  # NaN fails too
+            raise FsjaxError(f"{prefix}field '{field}[{index}]' ({name}, the focal length) must "
+                             f"be positive, got {k[index]}")
+    if not np.all(np.isfinite(k)):
+        raise FsjaxError(f"{prefix}field '{field}' has non-finite entries: {k.tolist()}")
+    if k[1] != 0 or k[3] != 0 or k[6:].tolist() != [0.0, 0.0, 1.0]:
+        raise FsjaxError(f"{prefix}field '{field}' must be [fx 0 cx; 0 fy cy; 0 0 1] (no skew), "
+                         f"got {k.tolist()}")
+    return float(k[0]), float(k[4]), float(k[2]), float(k[5])
+
+
+def check_distortion(model, coefficients, field: str = "distortion",
+                     prefix: str = "camera config: ") -> tuple[str, tuple[float, ...]]:
+    """The one check of a distortion model and its coefficients (YAML, CameraInfo, config):
+    a known model (``fisheye`` is read as ``equidistant``), finite numbers, and none beyond
+    the model's count but zeros. Returns ``(model, coefficients)`` trimmed to the model's count."""
+    model = {"fisheye": "equidistant"}.get(model, model) if isinstance(model, str) else model
+    if not isinstance(model, str) or model not in DISTORTION_COEFFICIENTS:
+        raise FsjaxError(f"{prefix}field 'distortion_model' must be one of "
+                         f"{', '.join(DISTORTION_MODELS)}, got {model!r}")
+    try:
+        values = tuple(coefficients)
+    except TypeError:
+        values = None
+    if values is None or not all(isinstance(c, (int, float, np.floating, np.integer))
+                                 and not isinstance(c, bool) and _finite(c) for c in values):
+        raise FsjaxError(f"{prefix}field '{field}' must be a list of finite numbers, "
+                         f"got {coefficients!r}")
+    used = DISTORTION_COEFFICIENTS[model]
+    if any(c != 0 for c in values[used:]):
+        raise FsjaxError(f"{prefix}field '{field}' has {len(values)} coefficients but the "
+                         f"{model} model uses {used}; the extra ones must be 0, got {list(values)}")
+    return model, tuple(float(c) for c in values[:used])
 
 
 def _finite(value: float) -> bool:
@@ -199,24 +253,12 @@ class CameraConfig:
         self._check_camera_to_base()
 
     def _check_distortion(self):
-        if self.distortion_model not in DISTORTION_COEFFICIENTS:
-            raise FsjaxError(f"camera config: field 'distortion_model' must be one of "
-                             f"{', '.join(DISTORTION_MODELS)}, got {self.distortion_model!r}")
-        try:
-            coefficients = tuple(self.distortion)
-        except TypeError:
-            coefficients = None
-        if coefficients is None or not all(
-                isinstance(c, (int, float)) and not isinstance(c, bool) and _finite(c)
-                for c in coefficients):
-            raise FsjaxError(f"camera config: field 'distortion' must be a list of finite "
-                             f"numbers, got {self.distortion!r}")
-        used = DISTORTION_COEFFICIENTS[self.distortion_model]
-        if any(c != 0 for c in coefficients[used:]):
-            raise FsjaxError(f"camera config: field 'distortion' has {len(coefficients)} "
-                             f"coefficients but the {self.distortion_model} model uses {used}; "
-                             f"the extra ones must be 0, got {list(coefficients)}")
-        object.__setattr__(self, "distortion", tuple(float(c) for c in coefficients))
+        if self.distortion_model == "fisheye":  # check_distortion reads it as equidistant
+            raise FsjaxError("camera config: field 'distortion_model' must be one of "
+                             f"{', '.join(DISTORTION_MODELS)}, got 'fisheye' (use 'equidistant')")
+        model, coefficients = check_distortion(self.distortion_model, self.distortion)
+        padding = (0.0,) * (len(tuple(self.distortion)) - len(coefficients))
+        object.__setattr__(self, "distortion", coefficients + padding)
 
     def _check_camera_to_base(self):
         def fail(problem):

@@ -15,9 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from fsjax import preprocess
+from fsjax.data.dataset import IGNORE
 from fsjax.model import FreespaceNet
+from fsjax.preprocess import logits_to_frame  # noqa: F401  (the inverse of the crop; re-exported)
 
-IGNORE = 255
 METRIC_NAMES = ("miou", "iou_free", "iou_obstacle", "pixel_acc", "precision_free", "recall_free")
 
 
@@ -52,19 +53,6 @@ def metrics_from_confusion(matrix) -> dict:
     return {"miou": (iou_free + iou_obstacle) / 2, "iou_free": iou_free, "iou_obstacle": iou_obstacle,
             "pixel_acc": ratio(tn + tp, m.sum()), "precision_free": ratio(tp, tp + fp),
             "recall_free": ratio(tp, tp + fn)}
-
-
-def logits_to_frame(logits: jax.Array, frame_hw: tuple[int, int], crop_keep: float = 2 / 3) -> jax.Array:
-    """``(B, S, S, 2)`` model logits -> ``(B, H, W)`` uint8 freespace map of the original frame.
-
-    The logits are resized (bilinear) to the cropped region's size and placed at the bottom;
-    rows above the crop (the sky, in the paper's setting) are not free.
-    """
-    height, width = frame_hw
-    kept = height - int(round(height * (1 - crop_keep)))
-    resized = jax.image.resize(logits, (logits.shape[0], kept, width, 2), method="linear")
-    free = (resized[..., 1] > resized[..., 0]).astype(jnp.uint8)
-    return jnp.pad(free, ((0, 0), (height - kept, 0), (0, 0)))
 
 
 def make_predict_fn(model: FreespaceNet) -> Callable:

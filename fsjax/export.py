@@ -12,7 +12,7 @@ logits is free space.)
 * StableHLO: :func:`export_stablehlo` serializes a :class:`jax.export.Exported`;
   :func:`load_stablehlo` gives back a callable (any JAX backend the artifact was lowered for).
 * ONNX: :func:`export_onnx` converts with ``jax2onnx``. It traces the *plain* layer
-  formulations (``fast_ops=False``): grouped and transposed convolutions then become single
+  formulations (``kernels="xla"``): grouped and transposed convolutions then become single
   ONNX ``Conv`` / ``ConvTranspose`` nodes, which ONNX Runtime and TensorRT run natively,
   instead of the slices and sums of :mod:`fsjax.ops` that only help XLA:CPU.
   Float32 only.
@@ -71,9 +71,9 @@ def export_onnx(config: ModelConfig, variables: Any, batch: int = 1, relu6_as_re
         raise FsjaxError(f"export: ONNX export is float32 only (got dtype {config.dtype}); runtimes "
                          f"such as TensorRT pick lower precision themselves")
     to_onnx = _require_jax2onnx()
-    plain = dataclasses.replace(config, fast_ops=False, relu6_as_relu=relu6_as_relu)
+    plain = dataclasses.replace(config, relu6_as_relu=relu6_as_relu)
     names = ["image", "aux"][:len(_input_specs(plain, batch))]
-    fn = inference_fn(plain, variables)
+    fn = inference_fn(plain, variables, kernels="xla")
     return to_onnx(fn, _input_specs(plain, batch), model_name="freespacenet",
                    input_names=names, output_names=["logits"])
 

@@ -15,26 +15,23 @@ camera either as a :class:`~fsjax.config.CameraConfig` (then static under ``jit`
 can be a traced argument, batched with ``vmap`` or differentiated. Outputs have fixed size and
 come with a validity mask; invalid entries are 0, never NaN or inf.
 
-Host-side edges: :func:`load_camera_yaml` (ROS/OpenCV camera_info file plus mounting) and
-:func:`check_ground_visible`.
+Host-side edge: :func:`check_ground_visible`. Reading a calibration (camera_info YAML, mounting)
+is :mod:`fsjax.calibration`'s job.
 """
 
 from __future__ import annotations
 
 import warnings
 from functools import partial
-from pathlib import Path
-from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import yaml
 from flax import struct
 
-from fsjax.config import DISTORTION_COEFFICIENTS, CameraConfig, from_dict
+from fsjax.config import DISTORTION_COEFFICIENTS, CameraConfig
 from fsjax.errors import FsjaxError
-from fsjax.preprocess import DEFAULT_KEEP
+from fsjax.preprocess import DEFAULT_KEEP, crop_top
 
 # Columns: the optical frame's x (right), y (down), z (forward) axes in the body frame
 # (x forward, y left, z up) of a level camera looking forward.
@@ -45,9 +42,6 @@ _RESIDUAL_TOL_PX = 1e-2   # an undistorted point is kept only if it re-distorts 
 _HORIZON_EPS = 1e-6       # rays whose downward slope (dz / |d|) is smaller are "at the horizon"
 _MAX_NORMALIZED = 100.0   # clamp for Newton iterates (89.4 deg off axis) so nothing overflows
 _MAX_THETA = np.pi        # fisheye: angle between ray and optical axis, radians
-
-MOUNTING_FIELDS = ("height_m", "pitch_deg", "roll_deg", "yaw_deg", "x_m", "y_m", "max_range_m",
-                   "frame_id", "camera_to_base")
 
 
 @struct.dataclass
@@ -139,14 +133,6 @@ def camera_to_base(cam: CameraConfig | Camera) -> jax.Array:
 
 
 # --------------------------------------------------------------------------- model frame
-
-def crop_top(height: int, keep: float = DEFAULT_KEEP) -> int:
-    """First image row the model sees: the rule of fsjax.preprocess.crop_bottom, which keeps the
-    bottom ``max(1, round(height * keep))`` rows."""
-    if not 0.0 < keep <= 1.0:
-        raise FsjaxError(f"geometry: 'keep' must be a fraction in (0, 1], got {keep!r}")
-    return height - max(1, int(round(height * keep)))
-
 
 def model_to_image(uv_model: jax.Array, size: int, image_hw: tuple[int, int],
                    keep: float = DEFAULT_KEEP) -> jax.Array:
@@ -453,119 +439,3 @@ def check_ground_visible(cam: CameraConfig, where: str = "camera config") -> Non
         warnings.warn(f"{where}: the nearest visible ground is {nearest:.2f} m away, beyond field "
                       f"'max_range_m' ({cam.max_range_m:g} m): every point will be dropped",
                       stacklevel=2)
-
-
-def _yaml_number(path, field, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-        raise FsjaxError(f"{path}: field '{field}' must be a finite number, got {value!r}")
-    return float(value)
-
-
-def _yaml_matrix(path, data: dict, field: str, shape: tuple[int, int] | None) -> list[float]:
-    if field not in data:
-        raise FsjaxError(f"{path}: missing field '{field}'")
-    matrix = data[field]
-    if not isinstance(matrix, dict) or "data" not in matrix:
-        raise FsjaxError(f"{path}: field '{field}' must be a mapping with rows, cols and data")
-    values = matrix["data"]
-    if not isinstance(values, list):
-        raise FsjaxError(f"{path}: field '{field}.data' must be a list of numbers, got {values!r}")
-    values = [_yaml_number(path, f"{field}.data[{i}]", x) for i, x in enumerate(values)]
-    if shape is not None:
-        rows, cols = matrix.get("rows", shape[0]), matrix.get("cols", shape[1])
-        if (rows, cols) != shape or len(values) != shape[0] * shape[1]:
-            raise FsjaxError(f"{path}: field '{field}' must be {shape[0]}x{shape[1]} "
-                             f"({shape[0] * shape[1]} numbers), got rows={rows}, cols={cols}, "
-                             f"{len(values)} numbers")
-    return values
-
-
-def _intrinsics(path, data: dict) -> dict[str, Any]:
-    for field in ("image_width", "image_height", "camera_matrix", "distortion_model"):
-        if field not in data:
-            raise FsjaxError(f"{path}: missing field '{field}' (a ROS camera_info calibration "
-                             f"needs image_width, image_height, camera_matrix, distortion_model, "
-                             f"distortion_coefficients)")
-    size = {}
-    for field in ("image_width", "image_height"):
-        value = data[field]
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise FsjaxError(f"{path}: field '{field}' must be a positive integer, got {value!r}")
-        size[field] = value
-    k = _yaml_matrix(path, data, "camera_matrix", (3, 3))
-    for index, name in ((0, "fx"), (4, "fy")):
-        if k[index] <= 0:
-            raise FsjaxError(f"{path}: field 'camera_matrix.data[{index}]' ({name}, the focal "
-                             f"length) must be positive, got {k[index]}")
-    if k[1] != 0 or k[3] != 0 or k[6:] != [0.0, 0.0, 1.0]:
-        raise FsjaxError(f"{path}: field 'camera_matrix' must be [fx 0 cx; 0 fy cy; 0 0 1] "
-                         f"(no skew), got {k}")
-    model = data["distortion_model"]
-    model = {"fisheye": "equidistant"}.get(model, model) if isinstance(model, str) else model
-    if not isinstance(model, str) or model not in DISTORTION_COEFFICIENTS:
-        raise FsjaxError(f"{path}: field 'distortion_model' must be one of "
-                         f"{', '.join(DISTORTION_COEFFICIENTS)}, got {model!r}")
-    if model == "none" and "distortion_coefficients" not in data:
-        coefficients = []
-    else:
-        coefficients = _yaml_matrix(path, data, "distortion_coefficients", None)
-    used = DISTORTION_COEFFICIENTS[model]
-    if any(c != 0 for c in coefficients[used:]):
-        raise FsjaxError(f"{path}: field 'distortion_coefficients' has {len(coefficients)} "
-                         f"numbers but the {model} model uses {used}; the extra ones must be 0")
-    return dict(width=size["image_width"], height=size["image_height"], fx=k[0], fy=k[4],
-                cx=k[2], cy=k[5], distortion_model=model, distortion=tuple(coefficients[:used]))
-
-
-def load_camera_yaml(path: str | Path, *, height_m: float | None = None,
-                     pitch_deg: float | None = None, roll_deg: float | None = None,
-                     yaw_deg: float | None = None, x_m: float | None = None,
-                     y_m: float | None = None, max_range_m: float | None = None,
-                     frame_id: str | None = None) -> CameraConfig:
-    """A camera from a ROS/OpenCV camera_info YAML file plus its mounting.
-
-    The file holds image_width, image_height, camera_matrix {rows, cols, data},
-    distortion_model and distortion_coefficients {data} (rectification/projection matrices are
-    ignored), and optionally a ``mounting:`` mapping with any of height_m, pitch_deg, roll_deg,
-    yaw_deg, x_m, y_m, max_range_m, frame_id, camera_to_base. Mounting keywords given here
-    override the file; whatever neither gives takes the CameraConfig default.
-
-    Raises:
-      FsjaxError naming the file and field: unreadable file, missing or ill-typed field,
-      non-positive focal length, a mounting from which no ground is visible. Warns when all
-      visible ground is beyond max_range_m.
-    """
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as error:
-        raise FsjaxError(f"{path}: cannot read camera calibration ({error.strerror})") from None
-    except yaml.YAMLError as error:
-        problem = str(error).splitlines()[0]
-        raise FsjaxError(f"{path}: not a valid YAML camera calibration ({problem})") from None
-    if not isinstance(data, dict):
-        raise FsjaxError(f"{path}: a camera calibration must be a YAML mapping of fields")
-    values = _intrinsics(path, data)
-    mounting = data.get("mounting") or {}
-    if not isinstance(mounting, dict):
-        raise FsjaxError(f"{path}: field 'mounting' must be a mapping of "
-                         f"{', '.join(MOUNTING_FIELDS)}")
-    unknown = sorted(map(str, set(mounting) - set(MOUNTING_FIELDS)))
-    if unknown:
-        raise FsjaxError(f"{path}: unknown field(s) mounting.{', mounting.'.join(unknown)}; "
-                         f"known: {', '.join(MOUNTING_FIELDS)}")
-    overrides = dict(height_m=height_m, pitch_deg=pitch_deg, roll_deg=roll_deg, yaw_deg=yaw_deg,
-                     x_m=x_m, y_m=y_m, max_range_m=max_range_m, frame_id=frame_id)
-    mounting = {**mounting, **{k: v for k, v in overrides.items() if v is not None}}
-    if mounting.get("camera_to_base") is not None and not isinstance(
-            mounting["camera_to_base"], (list, tuple)):
-        raise FsjaxError(f"{path}: field 'mounting.camera_to_base' must be a list of 16 numbers")
-    try:
-        camera = from_dict(CameraConfig, {**values, **mounting}, where=f"{path}: mounting")
-    except FsjaxError as error:
-        message = str(error)
-        if not message.startswith(str(path)):
-            message = f"{path}: {message}"
-        raise FsjaxError(message) from None
-    check_ground_visible(camera, where=str(path))
-    return camera

@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable, Sequence
+import os
+from typing import Any, Callable, NamedTuple, Sequence
 
 import flax.linen as nn
 import jax
@@ -30,6 +31,7 @@ import numpy as np
 
 from fsjax import ops
 from fsjax.config import ModelConfig
+from fsjax.errors import FsjaxError
 
 # MobileNetV2 inverted-residual settings (expansion, filters, repeats, stride) of the full
 # ImageNet network; FreespaceNet uses the first five rows (13 blocks, output stride 16).
@@ -43,6 +45,38 @@ BN_EPSILON = 1e-3
 # fine-tune of a few hundred steps (val mIoU 0.42 after one CamVid epoch); 0.9 (PyTorch's 0.1)
 # converges within ~50 steps.
 BN_MOMENTUM = 0.9
+
+
+class Kernels(NamedTuple):
+    """The convolution implementations a network is built with, as the Flax ResNet example
+    takes ``conv: ModuleDef``: a property of the machine it runs on, not of the trained model
+    (checkpoints do not store it; both sets compute the same function)."""
+
+    conv: Callable
+    depthwise_conv: Callable
+    conv_transpose: Callable
+
+
+# fsjax.ops' CPU-tuned forms (Winograd, shifted depthwise sums, overlap-add, custom gradients).
+FAST_KERNELS = Kernels(ops.conv, ops.depthwise_conv, ops.conv_transpose)
+# XLA's own convolutions (cuDNN on GPU): the plain forms the fast ones are proven equal to.
+XLA_KERNELS = Kernels(ops.conv_reference, ops.depthwise_conv_reference, ops.conv_transpose_reference)
+KERNEL_CHOICES = ("auto", "fast", "xla")
+
+
+def select_kernels(choice: "str | Kernels | None" = None) -> Kernels:
+    """The kernels for ``choice``: "fast", "xla", or "auto" (the default; fast on CPU, XLA's own
+    on GPU/TPU). ``None`` reads ``$FSJAX_KERNELS`` (default "auto"), which ``fsjax --kernels``
+    sets for every command."""
+    if isinstance(choice, Kernels):
+        return choice
+    where = "--kernels" if choice is not None else "FSJAX_KERNELS"
+    choice = os.environ.get("FSJAX_KERNELS", "auto") if choice is None else choice
+    if choice not in KERNEL_CHOICES:
+        raise FsjaxError(f"{where}: must be one of {', '.join(KERNEL_CHOICES)}, got {choice!r}")
+    if choice == "auto":
+        choice = "fast" if jax.default_backend() == "cpu" else "xla"
+    return FAST_KERNELS if choice == "fast" else XLA_KERNELS
 
 
 def block_settings(num_blocks: int) -> list[tuple[int, int, int]]:
@@ -84,7 +118,7 @@ class Conv(nn.Module):
     """Dense "SAME" convolution with optional bias; parameters as Flax's ``nn.Conv``
     (``kernel (kh, kw, C_in, features)``, ``bias``), which it equals.
 
-    ``fast`` uses :func:`fsjax.ops.conv` (same values, faster gradients on CPU).
+    ``kernels.conv`` computes it (:data:`FAST_KERNELS`: :func:`fsjax.ops.conv`).
     """
 
     features: int
@@ -92,7 +126,7 @@ class Conv(nn.Module):
     stride: int = 1
     dilation: int = 1
     use_bias: bool = True
-    fast: bool = True
+    kernels: Kernels = FAST_KERNELS
     dtype: Any = jnp.float32
 
     @nn.compact
@@ -101,8 +135,7 @@ class Conv(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features),
                             jnp.float32)
         x = x.astype(self.dtype)
-        conv = ops.conv if self.fast else ops.conv_reference
-        y = conv(x, kernel.astype(self.dtype), self.stride, self.dilation)
+        y = self.kernels.conv(x, kernel.astype(self.dtype), self.stride, self.dilation)
         if self.use_bias:
             y = y + self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32).astype(self.dtype)
         return y
@@ -113,7 +146,7 @@ class DepthwiseConv(nn.Module):
 
     stride: int = 1
     kernel_size: int = 3
-    fast: bool = True
+    kernels: Kernels = FAST_KERNELS
     dtype: Any = jnp.float32
 
     @nn.compact
@@ -122,8 +155,7 @@ class DepthwiseConv(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(in_axis=(0, 1, 2), out_axis=3),
                             (self.kernel_size, self.kernel_size, 1, channels), jnp.float32)
         x = x.astype(self.dtype)
-        conv = ops.depthwise_conv if self.fast else ops.depthwise_conv_reference
-        return conv(x, kernel.astype(self.dtype), self.stride)
+        return self.kernels.depthwise_conv(x, kernel.astype(self.dtype), self.stride)
 
 
 class ConvBN(nn.Module):
@@ -139,14 +171,15 @@ class ConvBN(nn.Module):
     depthwise: bool = False
     activation: bool = True
     config: ModelConfig = ModelConfig()
+    kernels: Kernels = FAST_KERNELS
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         dtype = _dtype(self.config)
         if self.depthwise:
-            x = DepthwiseConv(self.stride, self.kernel_size, self.config.fast_ops, dtype, name="conv")(x)
+            x = DepthwiseConv(self.stride, self.kernel_size, self.kernels, dtype, name="conv")(x)
         else:
-            x = Conv(self.features, self.kernel_size, self.stride, use_bias=False, fast=self.config.fast_ops,
+            x = Conv(self.features, self.kernel_size, self.stride, use_bias=False, kernels=self.kernels,
                      dtype=dtype, name="conv")(x)
         # Normalisation in float32 whatever the compute dtype (mixed precision); the
         # activation goes on in the compute dtype.
@@ -164,16 +197,17 @@ class InvertedResidual(nn.Module):
     features: int
     stride: int = 1
     config: ModelConfig = ModelConfig()
+    kernels: Kernels = FAST_KERNELS
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         in_features = x.shape[-1]
+        unit = functools.partial(ConvBN, config=self.config, kernels=self.kernels)
         h = x
         if self.expansion != 1:
-            h = ConvBN(in_features * self.expansion, 1, config=self.config, name="expand")(h, train)
-        h = ConvBN(h.shape[-1], 3, self.stride, depthwise=True, config=self.config,
-                   name="depthwise")(h, train)
-        h = ConvBN(self.features, 1, activation=False, config=self.config, name="project")(h, train)
+            h = unit(in_features * self.expansion, 1, name="expand")(h, train)
+        h = unit(h.shape[-1], 3, self.stride, depthwise=True, name="depthwise")(h, train)
+        h = unit(self.features, 1, activation=False, name="project")(h, train)
         if self.stride == 1 and in_features == self.features:
             h = h + x.astype(h.dtype)
         return h
@@ -187,12 +221,14 @@ class MobileNetV2Features(nn.Module):
 
     num_blocks: int = FEATURE_BLOCKS
     config: ModelConfig = ModelConfig()
+    kernels: Kernels = FAST_KERNELS
 
     @nn.compact
     def __call__(self, x, train: bool = False):
-        x = ConvBN(32, 3, 2, config=self.config, name="stem")(x, train)
+        x = ConvBN(32, 3, 2, config=self.config, kernels=self.kernels, name="stem")(x, train)
         for i, (expansion, filters, stride) in enumerate(block_settings(self.num_blocks)):
-            x = InvertedResidual(expansion, filters, stride, self.config, name=f"block_{i}")(x, train)
+            x = InvertedResidual(expansion, filters, stride, self.config, self.kernels,
+                                 name=f"block_{i}")(x, train)
         return x
 
 
@@ -205,13 +241,15 @@ class MobileNetV2Classifier(nn.Module):
 
     num_classes: int = 1001
     config: ModelConfig = ModelConfig()
+    kernels: Any = None  # a Kernels, a choice for select_kernels, or None (the default choice)
 
     @nn.compact
     def __call__(self, x, train: bool = False):
-        x = MobileNetV2Features(17, self.config, name="backbone")(x, train)
-        x = ConvBN(1280, 1, config=self.config, name="head_conv")(x, train)
+        kernels = select_kernels(self.kernels)
+        x = MobileNetV2Features(17, self.config, kernels, name="backbone")(x, train)
+        x = ConvBN(1280, 1, config=self.config, kernels=kernels, name="head_conv")(x, train)
         x = jnp.mean(x, axis=(1, 2), keepdims=True)
-        x = Conv(self.num_classes, 1, fast=self.config.fast_ops, dtype=_dtype(self.config), name="logits")(x)
+        x = Conv(self.num_classes, 1, kernels=kernels, dtype=_dtype(self.config), name="logits")(x)
         return x[:, 0, 0, :].astype(jnp.float32)
 
 
@@ -221,12 +259,12 @@ class AtrousPyramid(nn.Module):
 
     features: int = 256
     rates: Sequence[int] = (1, 2, 4)
-    fast: bool = True
+    kernels: Kernels = FAST_KERNELS
     dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x):
-        conv = functools.partial(Conv, self.features, fast=self.fast, dtype=self.dtype)
+        conv = functools.partial(Conv, self.features, kernels=self.kernels, dtype=self.dtype)
         branches = [nn.relu(conv(1, name="branch_1x1")(x))]
         for rate in self.rates:
             branches.append(nn.relu(conv(3, dilation=rate, name=f"branch_d{rate}")(x)))
@@ -242,7 +280,7 @@ class Upsample4(nn.Module):
     """
 
     features: int
-    fast: bool = True
+    kernels: Kernels = FAST_KERNELS
     dtype: Any = jnp.float32
 
     @nn.compact
@@ -250,8 +288,7 @@ class Upsample4(nn.Module):
         kernel = self.param("kernel", bilinear_init, (8, 8, x.shape[-1], self.features), jnp.float32)
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
         x = x.astype(self.dtype)
-        upsample = ops.conv_transpose if self.fast else ops.conv_transpose_reference
-        return upsample(x, kernel.astype(self.dtype), 4) + bias.astype(self.dtype)
+        return self.kernels.conv_transpose(x, kernel.astype(self.dtype), 4) + bias.astype(self.dtype)
 
 
 class FreespaceNet(nn.Module):
@@ -260,30 +297,38 @@ class FreespaceNet(nn.Module):
 
     ``aux`` is the Sobel X / Sobel Y / Laplacian input of :func:`fsjax.preprocess.aux_input`;
     pass ``None`` when ``config.aux`` is off.
+
+    ``kernels`` picks the convolution implementations (:func:`select_kernels`: "fast", "xla",
+    a :class:`Kernels`, or None for ``$FSJAX_KERNELS`` / the backend's default). It is chosen
+    when the network is built, not stored with the weights.
     """
 
     config: ModelConfig = ModelConfig()
+    kernels: Any = None
 
     @nn.compact
     def __call__(self, image, aux=None, train: bool = False):
         cfg = self.config
         dtype = _dtype(cfg)
-        x = MobileNetV2Features(FEATURE_BLOCKS, cfg, name="backbone")(image, train)
-        x = InvertedResidual(6, 160, 1, cfg, name="head_block_0")(x, train)
-        x = InvertedResidual(6, 160, 1, cfg, name="head_block_1")(x, train)
-        x = ConvBN(256, 1, config=cfg, name="head_conv")(x, train)
+        kernels = select_kernels(self.kernels)
+        conv = functools.partial(Conv, kernels=kernels, dtype=dtype)
+        block = functools.partial(InvertedResidual, config=cfg, kernels=kernels)
+        x = MobileNetV2Features(FEATURE_BLOCKS, cfg, kernels, name="backbone")(image, train)
+        x = block(6, 160, 1, name="head_block_0")(x, train)
+        x = block(6, 160, 1, name="head_block_1")(x, train)
+        x = ConvBN(256, 1, config=cfg, kernels=kernels, name="head_conv")(x, train)
         if cfg.pyramid:
-            x = AtrousPyramid(fast=cfg.fast_ops, dtype=dtype, name="pyramid")(x)
-        x = Upsample4(256, cfg.fast_ops, dtype, name="upsample_features")(x)
+            x = AtrousPyramid(kernels=kernels, dtype=dtype, name="pyramid")(x)
+        x = Upsample4(256, kernels, dtype, name="upsample_features")(x)
         if cfg.aux:
             if aux is None:
                 raise ValueError("FreespaceNet: config.aux is on, so the aux input is required")
-            a = nn.relu(Conv(128, 3, 2, fast=cfg.fast_ops, dtype=dtype, name="aux_conv")(aux))
-            a = nn.relu(Conv(128, 1, fast=cfg.fast_ops, dtype=dtype, name="aux_project")(a))
+            a = nn.relu(conv(128, 3, 2, name="aux_conv")(aux))
+            a = nn.relu(conv(128, 1, name="aux_project")(a))
             x = jnp.concatenate([x, a.astype(x.dtype)], axis=-1)
-        x = nn.relu(Conv(256, 3, fast=cfg.fast_ops, dtype=dtype, name="decoder_conv")(x))
-        x = Conv(2, 1, fast=cfg.fast_ops, dtype=dtype, name="classifier")(x)
-        x = Upsample4(2, cfg.fast_ops, dtype, name="upsample_logits")(x)
+        x = nn.relu(conv(256, 3, name="decoder_conv")(x))
+        x = conv(2, 1, name="classifier")(x)
+        x = Upsample4(2, kernels, dtype, name="upsample_logits")(x)
         return x.astype(jnp.float32)
 
 
@@ -297,7 +342,7 @@ def freespace_map(logits: jax.Array) -> jax.Array:
     return (logits[..., 1] > logits[..., 0]).astype(jnp.uint8)
 
 
-def inference_fn(config: ModelConfig, variables) -> Callable:
+def inference_fn(config: ModelConfig, variables, kernels=None) -> Callable:
     """``(image, aux=None) -> logits`` with ``variables`` frozen in (``aux`` ignored when off).
 
     Jitted, the weights become constants of the compiled program, so XLA does the weight-only
@@ -307,7 +352,7 @@ def inference_fn(config: ModelConfig, variables) -> Callable:
     (inference, benchmarks, export). Training and evaluation across checkpoints pass the
     variables as arguments instead (one compile for all of them).
     """
-    net = FreespaceNet(config)
+    net = FreespaceNet(config, kernels)
 
     def logits(image, aux=None):
         return net.apply(variables, image, aux if config.aux else None)

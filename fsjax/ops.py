@@ -3,7 +3,8 @@
 XLA:CPU runs some standard layers far below the machine's speed; the functions here
 rewrite them as operations it handles well. Every fast function has a plain twin
 (suffix ``_reference``) and a test in ``tests/test_ops.py`` proving both agree within 1e-4.
-The model uses the fast versions when ``ModelConfig.fast_ops`` is true (the default).
+The model uses the fast versions on CPU (``fsjax.model.FAST_KERNELS``, chosen by
+``fsjax.model.select_kernels``).
 """
 
 from __future__ import annotations

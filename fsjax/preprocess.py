@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fsjax.config import check_camera_matrix
 from fsjax.errors import FsjaxError
 
 DEFAULT_SIZE = 224
@@ -46,10 +47,16 @@ LAPLACIAN_KERNEL = np.array([[0, 1, 0], [1, -4, 1], [0, 1, 0]], np.float32)  # c
 
 # --------------------------------------------------------------------------- geometry of frames
 
-def _rows_kept(height: int, keep: float) -> int:
+def crop_top(height: int, keep: float = DEFAULT_KEEP) -> int:
+    """The first row of a ``height``-row frame that the model sees.
+
+    The crop rule, defined here only: the bottom ``max(1, round(height * keep))`` rows are
+    kept (the rest is above the horizon in the paper's setting). Training data, inference,
+    evaluation's inverse (:func:`logits_to_frame`) and the camera geometry all use this.
+    """
     if not 0.0 < keep <= 1.0:
         raise FsjaxError(f"preprocess: 'keep' must be a fraction in (0, 1], got {keep!r}")
-    return max(1, int(round(height * keep)))
+    return height - max(1, int(round(height * keep)))
 
 
 def crop_bottom(frames: jax.Array, keep: float = DEFAULT_KEEP) -> jax.Array:
@@ -57,19 +64,17 @@ def crop_bottom(frames: jax.Array, keep: float = DEFAULT_KEEP) -> jax.Array:
 
     Args:
       frames: ``(..., H, W, C)`` any dtype.
-      keep: static fraction of rows to keep, in (0, 1]; ``round(H * keep)`` rows are kept.
+      keep: static fraction of rows to keep, in (0, 1]; rows from :func:`crop_top` on are kept.
 
     Returns:
-      ``(..., round(H * keep), W, C)``, same dtype.
+      ``(..., H - crop_top(H, keep), W, C)``, same dtype.
     """
-    height = frames.shape[-3]
-    return frames[..., height - _rows_kept(height, keep):, :, :]
+    return frames[..., crop_top(frames.shape[-3], keep):, :, :]
 
 
 def crop_bottom_mask(masks: jax.Array, keep: float = DEFAULT_KEEP) -> jax.Array:
-    """:func:`crop_bottom` for label maps: ``(..., H, W)`` -> ``(..., round(H * keep), W)``."""
-    height = masks.shape[-2]
-    return masks[..., height - _rows_kept(height, keep):, :]
+    """:func:`crop_bottom` for label maps: ``(..., H, W)`` -> ``(..., H - crop_top(H), W)``."""
+    return masks[..., crop_top(masks.shape[-2], keep):, :]
 
 
 def _check_size(size: int) -> int:
@@ -292,6 +297,38 @@ def aux_input(frames_resized: jax.Array) -> jax.Array:
     return normalize(downsample2(gradients(to_grey(frames_resized))))
 
 
+def crop_and_resize(frames: jax.Array, size: int, keep: float = DEFAULT_KEEP) -> jax.Array:
+    """The model's view of a frame: ``resize(crop_bottom(frames, keep), size)``.
+
+    The one path every frame takes to the network, in training (:func:`fsjax.data.prepare`)
+    as in inference (:func:`preprocess`). ``(..., H, W, 3)`` uint8 -> ``(..., S, S, 3)``
+    float32 in [0, 255], not rounded.
+    """
+    return resize(crop_bottom(frames, keep), size)
+
+
+def crop_and_resize_labels(labels: jax.Array, size: int, keep: float = DEFAULT_KEEP) -> jax.Array:
+    """:func:`crop_and_resize` for label maps (nearest neighbour): ``(..., H, W)`` ->
+    ``(..., S, S)``, same dtype."""
+    return resize_mask(crop_bottom_mask(labels, keep), size)
+
+
+def logits_to_frame(logits: jax.Array, frame_hw: tuple[int, int],
+                    keep: float = DEFAULT_KEEP) -> jax.Array:
+    """The inverse of :func:`crop_and_resize` for predictions: ``(B, S, S, 2)`` logits ->
+    ``(B, H, W)`` uint8 freespace map of the original frame.
+
+    The logits are resized (bilinear) to the crop's size and placed at its rows; the rows
+    above the crop (:func:`crop_top`) are not free.
+    """
+    height, width = frame_hw
+    top = crop_top(height, keep)
+    resized = jax.image.resize(logits, (logits.shape[0], height - top, width, logits.shape[-1]),
+                               method="linear")
+    free = (resized[..., 1] > resized[..., 0]).astype(jnp.uint8)
+    return jnp.pad(free, ((0, 0), (top, 0), (0, 0)))
+
+
 def preprocess(frames: jax.Array, size: int = DEFAULT_SIZE,
                keep: float = DEFAULT_KEEP) -> tuple[jax.Array, jax.Array]:
     """Undistorted frames -> (network image, auxiliary input). ``size`` and ``keep`` are static.
@@ -302,13 +339,13 @@ def preprocess(frames: jax.Array, size: int = DEFAULT_SIZE,
       keep: fraction of rows kept from the bottom (the paper: 2/3).
 
     Returns:
-      image: ``(..., S, S, 3)`` float32 in [-1, 1]: ``normalize(resize(crop_bottom(frames)))``.
+      image: ``(..., S, S, 3)`` float32 in [-1, 1]: ``normalize(crop_and_resize(frames))``.
       aux: ``(..., S/2, S/2, 3)`` float32 in [-1, 1]: :func:`aux_input` of that resized frame.
     """
     size = _check_size(size)
     if size % 16:
         raise FsjaxError(f"preprocess: 'size' must be a multiple of 16, got {size}")
-    resized = resize(crop_bottom(frames, keep), size)
+    resized = crop_and_resize(frames, size, keep)
     return normalize(resized), aux_input(resized)
 
 
@@ -334,25 +371,8 @@ _PINHOLE_COEFF_COUNTS = (4, 5, 8, 12, 14)  # what cv2.initUndistortRectifyMap ac
 
 
 def _camera_matrix(value, field: str) -> np.ndarray:
-    try:
-        matrix = np.asarray(value, np.float64)
-    except (TypeError, ValueError):
-        raise FsjaxError(f"camera calibration: field '{field}' must be a 3x3 matrix of "
-                         f"numbers") from None
-    if matrix.size == 9:
-        matrix = matrix.reshape(3, 3)  # ROS camera_info stores K as 9 numbers, row-major
-    if matrix.shape != (3, 3):
-        raise FsjaxError(f"camera calibration: field '{field}' must be a 3x3 matrix, "
-                         f"got shape {matrix.shape}")
-    if not np.all(np.isfinite(matrix)):
-        raise FsjaxError(f"camera calibration: field '{field}' has non-finite entries")
-    if matrix[0, 0] <= 0 or matrix[1, 1] <= 0:
-        raise FsjaxError(f"camera calibration: field '{field}' needs positive focal lengths "
-                         f"fx, fy, got {matrix[0, 0]}, {matrix[1, 1]}")
-    if not np.allclose(matrix[2], [0.0, 0.0, 1.0]):
-        raise FsjaxError(f"camera calibration: field '{field}' must have last row [0, 0, 1], "
-                         f"got {matrix[2].tolist()}")
-    return matrix
+    fx, fy, cx, cy = check_camera_matrix(value, field)
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
 class Undistorter:

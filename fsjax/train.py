@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import sys
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
@@ -20,12 +21,14 @@ import optax
 from flax.training import train_state
 
 from fsjax import checkpoint, distributed, evaluate, preprocess
-from fsjax.config import ModelConfig, TrainConfig, to_dict
+from fsjax.config import ModelConfig, TrainConfig, from_dict, to_dict
 from fsjax.data.augment import AugmentConfig, augment_batch
+from fsjax.data.batches import random_batches
+from fsjax.data.dataset import IGNORE
 from fsjax.errors import FsjaxError
 from fsjax.model import FreespaceNet, init_variables
+from fsjax.train_log import TrainLog
 
-IGNORE = 255
 KERAS_EPSILON = 1e-7  # Keras clips probabilities to [eps, 1 - eps] in binary_crossentropy
 
 
@@ -187,32 +190,44 @@ class FitResult:
 
 
 def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.ndarray,
-        train_labels: np.ndarray, out_dir: Path, *, batches: Callable[[int], Iterator],
+        train_labels: np.ndarray, out_dir: Path, *, batches: Callable[[int], Iterator] | None = None,
         val: tuple[np.ndarray, np.ndarray] | None = None, initial_variables: dict | None = None,
         resume: bool = False, meta: dict | None = None, stop_at_step: int | None = None,
         on_step: Callable[[int, dict], None] | None = None,
         on_epoch: Callable[[int, dict], None] | None = None,
         augment_config: AugmentConfig | None = None, mesh: Any = None,
-        fsdp: bool = False) -> FitResult:
-    """Train ``FreespaceNet(model_config)``, checkpointing into ``out_dir``.
+        fsdp: bool = False, log_every: int = 10, progress: bool = True,
+        write_logs: bool = True) -> FitResult:
+    """Train ``FreespaceNet(model_config)``, checkpointing and logging into ``out_dir``.
 
     Args:
-      train_images / train_labels: the training set at model size (for shapes only here;
-        the batches come from ``batches``).
-      batches: ``start_step -> iterator`` of ``(images (B,S,S,3), labels (B,S,S))``; the
-        batch at step k must depend only on k (so resuming is exact).
+      train_images / train_labels: the training set at model size, ``(N, S, S, 3)`` and
+        ``(N, S, S) uint8`` (:func:`fsjax.data.prepare`); batches are drawn from them.
+      batches: optional ``start_step -> iterator`` of ``(images (B,S,S,3), labels (B,S,S))``
+        replacing the default :func:`fsjax.data.random_batches` of the arrays; the batch at
+        step k must depend only on k (so resuming is exact).
       val: ``(frames (N,H,W,3) uint8, labels (N,H,W) uint8)`` whole frames for validation.
       initial_variables: e.g. the ImageNet backbone merged in; ignored when resuming.
       resume: continue from the latest checkpoint in ``out_dir``.
       stop_at_step: end early at this step (checkpointing there), as if killed cleanly.
-      on_step / on_epoch: callbacks for progress display and logging.
+      on_step / on_epoch: callbacks ``(step, {"loss","lr","grad_norm"})`` — called for every
+        step, in groups every ``log_every`` steps — and ``(epoch, val metrics)``.
       mesh: a :func:`fsjax.distributed.data_mesh` to train data-parallel on (default: the
-        plain one-device step). ``batches`` must then yield batches with
-        :func:`fsjax.distributed.batch_sharding` (``random_batches(..., sharding=...)``);
-        checkpoints restore onto the mesh whatever device count saved them.
+        plain one-device step); checkpoints restore onto the mesh whatever device count
+        saved them.
       fsdp: shard parameters and optimizer state over the mesh instead of replicating them.
+      log_every: fetch the step metrics from the device every this many steps (and before
+        every checkpoint); between fetches the host does not wait for the device.
+      progress / write_logs: the progress bar, and ``metrics.jsonl`` + TensorBoard
+        (:class:`fsjax.train_log.TrainLog`), written by process 0 only.
+
+    Raises:
+      FsjaxError: the loss or the gradient became NaN or infinite; the last checkpoint (all
+        finite, written before that step) is kept.
     """
     out_dir = Path(out_dir)
+    if isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1:
+        raise FsjaxError(f"fit: 'log_every' must be a positive integer, got {log_every!r}")
     last = checkpoint.manager(out_dir / checkpoint.LAST, keep=train_config.keep)
     best = checkpoint.manager(out_dir / checkpoint.BEST, keep=1)
     state = create_train_state(model_config, train_config, initial_variables)
@@ -224,8 +239,10 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
     best_miou = -1.0
     if resume and last.latest_step() is not None:
         tree, saved_meta = checkpoint.restore(last, last.latest_step(), state_tree(state))
-        if saved_meta.get("model_config") != meta["model_config"]:
-            raise FsjaxError(f"{out_dir}: checkpoint model config {saved_meta.get('model_config')} "
+        saved_model = saved_meta.get("model_config")
+        if not isinstance(saved_model, dict) or to_dict(
+                from_dict(ModelConfig, saved_model, where=str(out_dir))) != meta["model_config"]:
+            raise FsjaxError(f"{out_dir}: checkpoint model config {saved_model} "
                              f"differs from the requested {meta['model_config']}")
         if mesh is None:
             # as a fresh state holds them (uncommitted arrays, a Python step), so the train step
@@ -233,6 +250,10 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
             tree = dict(jax.device_put(jax.device_get(tree)), step=int(tree["step"]))
         state = with_tree(state, tree)
         best_miou = float(saved_meta.get("best_miou", -1.0))
+    if batches is None:
+        sharding = None if mesh is None else distributed.batch_sharding(mesh)
+        batches = functools.partial(random_batches, train_images, train_labels,
+                                    train_config.batch_size, train_config.seed, sharding=sharding)
 
     step_fn = make_train_step(model_config, train_config, augment_config, mesh, fsdp)
     model = FreespaceNet(model_config)
@@ -249,6 +270,30 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
     total = train_config.total_steps if stop_at_step is None else min(stop_at_step, train_config.total_steps)
     start = int(state.step)
     history = []
+    lead = jax.process_index() == 0
+    log = None
+    if lead and (progress or write_logs):
+        log = TrainLog(out_dir, train_config.total_steps, start, train_config.batch_size, spe,
+                       progress=progress, files=write_logs)
+    pending: list[tuple[int, dict]] = []  # step metrics still on the device
+
+    def fetch() -> None:
+        """Bring the pending step metrics to the host, stop on a non-finite one, log them."""
+        records = [(done, {k: float(v) for k, v in values.items()})
+                   for done, values in jax.device_get(pending)]
+        pending.clear()
+        for done, values in records:
+            for key in ("loss", "grad_norm"):
+                if not math.isfinite(values[key]):
+                    # raised before this step is saved: the last checkpoint keeps finite parameters
+                    raise FsjaxError(f"step {done}: the {key.replace('_', ' ')} became {values[key]}; "
+                                     f"training stopped, the last good checkpoint in "
+                                     f"{out_dir / checkpoint.LAST} is kept")
+        if log is not None:
+            log.steps(records)
+        if on_step is not None:
+            for done, values in records:
+                on_step(done, values)
 
     def save(step, metrics=None):
         nonlocal best_miou
@@ -265,27 +310,124 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
             images, labels = next(iterator)
             state, metrics = step_fn(state, images, labels)
             done = step + 1
-            values = {k: float(v) for k, v in metrics.items()}
-            if not math.isfinite(values["loss"]):
-                raise FsjaxError(f"step {done}: the loss became {values['loss']}; training stopped, "
-                                 f"the last good checkpoint in {out_dir / checkpoint.LAST} is kept")
-            if on_step is not None:
-                on_step(done, values)
+            pending.append((done, metrics))
             epoch_end = done % spe == 0
+            validate = (epoch_end and val is not None and train_config.eval_every
+                        and (done // spe) % train_config.eval_every == 0)
+            periodic = train_config.checkpoint_every and done % train_config.checkpoint_every == 0
+            saving = validate or periodic or (epoch_end and not train_config.checkpoint_every) \
+                or done == total
+            if saving or len(pending) >= log_every:
+                fetch()
             val_metrics = None
-            if epoch_end and val is not None and train_config.eval_every and (done // spe) % train_config.eval_every == 0:
+            if validate:
                 val_metrics = evaluate.evaluate(model, {"params": state.params, "batch_stats": state.batch_stats},
                                                 val[0], val[1], batch_size=eval_batch,
                                                 confusion_fn=confusion_fn)
                 history.append(dict(step=done, epoch=done // spe, **val_metrics))
+                if log is not None:
+                    log.validation(done // spe, val_metrics)
                 if on_epoch is not None:
                     on_epoch(done // spe, val_metrics)
-            periodic = train_config.checkpoint_every and done % train_config.checkpoint_every == 0
-            if periodic or (epoch_end and not train_config.checkpoint_every) or done == total or val_metrics:
+            if saving:
                 save(done, val_metrics)
     finally:
         if hasattr(iterator, "close"):
             iterator.close()  # stop the prefetch thread before the interpreter exits
+        if log is not None:
+            log.close()
     last.close()
     best.close()
     return FitResult(state=state, history=history, best_miou=best_miou)
+
+
+def train_and_evaluate(data: str, out_dir: Path, model_config: ModelConfig,
+                       train_config: TrainConfig, *, val_data: str | None = None,
+                       val_split: str = "val", pretrained: str | Path | None = None,
+                       init: str | Path | None = None, resume: bool = False, fsdp: bool = False,
+                       stop_at_step: int | None = None, log_every: int = 10,
+                       progress: bool = True) -> FitResult:
+    """What ``fsjax train`` does, from Python: datasets by spec -> :func:`fit` on every device.
+
+    Args:
+      data: dataset spec (``camvid:PATH``, ``folder:PATH``, ``synthetic:?...``); its train split
+        is trained on.
+      out_dir: the run's folder (checkpoints, ``best/``, metrics.jsonl, tensorboard/).
+      val_data / val_split: the validation set (default: ``data``'s val split; none is fine
+        when ``data`` has none and ``val_data`` is not given).
+      pretrained: an ImageNet MobileNetV2 ``.tflite`` for the backbone (else from scratch,
+        with a warning).
+      init: a checkpoint folder to start from (e.g. a model trained on synthetic scenes,
+        fine-tuned here on a few real frames); its model config must match.
+      resume: continue the run in ``out_dir`` exactly where it stopped.
+    """
+    from fsjax import pretrained as pretrained_lib
+    from fsjax.data.batches import prepare
+    from fsjax.data.spec import load_dataset
+
+    out_dir = Path(out_dir)
+    mesh = distributed.data_mesh()  # every device of every process, batch split over them
+    distributed.check_batch_size(train_config.batch_size, mesh)
+    lead = jax.process_index() == 0
+    if pretrained and not Path(pretrained).is_file():
+        raise FsjaxError(f"{pretrained}: --pretrained file not found")
+    if pretrained and init:
+        raise FsjaxError("--init: give either --init CHECKPOINT or --pretrained TFLITE, not both")
+    resuming = resume and checkpoint.check_resume(out_dir / checkpoint.LAST, model_config,
+                                                  train_config) is not None
+    if not resume and (out_dir / checkpoint.LAST).is_dir() and any((out_dir / checkpoint.LAST).iterdir()):
+        raise FsjaxError(f"{out_dir}: already holds a training run; pass --resume to continue it, "
+                         f"or choose another --out")
+    train_set = load_dataset(data, "train")
+    val_spec = val_data or data
+    try:
+        val_set = load_dataset(val_spec, val_split)
+    except FsjaxError as error:
+        if val_data:
+            raise
+        _warn(f"no validation set ({error}); training without validation")
+        val_set = None
+    images, labels = prepare(train_set, model_config.size)
+
+    initial = None
+    if not resuming:
+        initial = init_variables(model_config, jax.random.PRNGKey(train_config.seed))
+        if init:
+            initial = _variables_from(init, model_config)
+        elif pretrained:
+            initial = pretrained_lib.load_into(initial, pretrained)
+        else:
+            _warn("no --pretrained TFLITE given; training the backbone from scratch "
+                  "(see README, 'Pretrained weights')")
+    if lead:
+        print(f"fsjax train: {len(images)} training frames from {data}"
+              + (f", {len(val_set.frames)} validation frames ({val_split})" if val_set else "")
+              + f"; {train_config.epochs} epochs x {train_config.steps_per_epoch} steps of "
+              f"{train_config.batch_size}; {distributed.describe(mesh)}{', fsdp' if fsdp else ''}: "
+              f"{', '.join(str(d) for d in jax.local_devices())}"
+              + (f" (process {jax.process_index()} of {jax.process_count()})"
+                 if jax.process_count() > 1 else ""), file=sys.stderr)
+    return fit(model_config, train_config, images, labels, out_dir,
+               val=(val_set.frames, val_set.labels) if val_set else None,
+               initial_variables=initial, resume=resuming,
+               meta={"data": data, "val_data": val_spec if val_set else None,
+                     "pretrained": str(pretrained) if pretrained else None,
+                     "init": str(init) if init else None},
+               stop_at_step=stop_at_step, mesh=mesh, fsdp=fsdp, log_every=log_every,
+               progress=progress)
+
+
+def _variables_from(folder: str | Path, model_config: ModelConfig) -> dict:
+    """A checkpoint's ``{'params', 'batch_stats'}`` to start a new run from (``--init``)."""
+    saved_config, variables, _ = checkpoint.load_for_inference(Path(folder))
+    differs = {k: (v, getattr(model_config, k)) for k, v in to_dict(saved_config).items()
+               if k != "dtype" and getattr(model_config, k) != v}
+    if differs:
+        listed = ", ".join(f"{k}: checkpoint {a!r}, requested {b!r}" for k, (a, b) in differs.items())
+        raise FsjaxError(f"{folder}: --init checkpoint has another model ({listed})")
+    return jax.tree_util.tree_map(jnp.asarray, variables)
+
+
+def _warn(message: str) -> None:
+    if jax.process_index() == 0:
+        print(f"fsjax: warning: {message}", file=sys.stderr)

@@ -40,11 +40,11 @@ def free_to_frame(free, frame_hw: tuple[int, int], keep: float = preprocess.DEFA
                   ) -> np.ndarray:
     """``(S, S)`` model-frame freespace map -> ``(H, W) bool`` at frame resolution.
 
-    The map covers the frame's bottom rows (from :func:`fsjax.geometry.crop_top`); it is
+    The map covers the frame's bottom rows (from :func:`fsjax.preprocess.crop_top`); it is
     resized there (nearest, pixel centres) and the rows above it are not free.
     """
     height, width = frame_hw
-    top = geometry.crop_top(height, keep)
+    top = preprocess.crop_top(height, keep)
     small = np.asarray(free).astype(np.uint8)
     resized = cv2.resize(small, (width, height - top), interpolation=cv2.INTER_NEAREST_EXACT)
     out = np.zeros((height, width), bool)

@@ -4,11 +4,14 @@ import os
 from pathlib import Path
 
 import cv2
+import jax
 import numpy as np
 import pytest
 
+from fsjax import preprocess, train
+from fsjax.config import ModelConfig
 from fsjax.data import decode
-from fsjax.data.batches import (batch_indices, crop_rows, eval_batches, prepare,
+from fsjax.data.batches import (batch_indices, eval_batches, prepare,
                                 random_batches)
 from fsjax.data.camvid import load_camvid
 from fsjax.data.dataset import FREE, IGNORE, OBSTACLE, Dataset
@@ -317,24 +320,28 @@ def test_prepare_crops_the_top_third():
     frames[:, :10], labels[:, :10] = 255, IGNORE
     frames[:, 10:], labels[:, 10:] = 7, FREE
     images, out_labels = prepare(Dataset(frames, labels, dataset.names, "test"), 16)
-    assert images.shape == (5, 16, 16, 3) and images.dtype == np.uint8
+    assert images.shape == (5, 16, 16, 3) and images.dtype == np.float32
     assert out_labels.shape == (5, 16, 16) and out_labels.dtype == np.uint8
     assert (images == 7).all() and (out_labels == FREE).all()
 
 
 def test_prepare_at_crop_size_is_the_crop():
     dataset = tiny_dataset(height=30, width=20)
-    assert crop_rows(30) == slice(10, 30)
+    assert preprocess.crop_top(30) == 10
     images, labels = prepare(dataset, 20)
     np.testing.assert_array_equal(images, dataset.frames[:, 10:])
     np.testing.assert_array_equal(labels, dataset.labels[:, 10:])
 
 
-def test_prepare_shrinks_by_averaging_and_keeps_label_values():
+def test_prepare_shrinks_with_the_inference_filter_and_keeps_label_values():
     dataset = tiny_dataset(height=48, width=64)
-    images, labels = prepare(dataset, 16)  # crop 32x64 -> 16x16: 2x4 blocks
-    blocks = dataset.frames[:, 16:].astype(np.float64).reshape(5, 16, 2, 16, 4, 3).mean((2, 4))
-    assert np.abs(images - blocks).max() <= 1.0
+    images, labels = prepare(dataset, 16)  # crop 32x64 -> 16x16
+    np.testing.assert_array_equal(images, np.asarray(preprocess.resize(dataset.frames[:, 16:], 16)))
+    # an antialiased shrink: a smooth frame's 2x4 block means, to within a grey level
+    ramp = np.broadcast_to(np.linspace(0, 255, 64)[None, None, :, None], (2, 48, 64, 3))
+    smooth = Dataset(np.rint(ramp).astype(np.uint8), dataset.labels[:2], ("a", "b"), "test")
+    blocks = smooth.frames[:, 16:].astype(np.float64).reshape(2, 16, 2, 16, 4, 3).mean((2, 4))
+    assert np.abs(prepare(smooth, 16)[0][:, :, 1:-1] - blocks[:, :, 1:-1]).max() <= 1.0
     assert set(np.unique(labels)) <= {0, 1, 255}
     assert prepare(dataset, 16)[0] is images  # cached
 
@@ -349,6 +356,23 @@ def test_prepare_on_camvid(camvid):
     assert full[:, :120].sum() < 1e-5 * full.sum()
     np.testing.assert_allclose((labels == FREE).mean(),
                                1.5 * full.mean(), rtol=0.02)
+
+
+def test_training_batches_give_the_network_what_inference_gives_it():
+    """One preprocessing path: a frame's model input through prepare + the batcher (no
+    augmentation) + the train step's model_inputs equals fsjax.preprocess.preprocess of the
+    frame, as eval, infer and the pipeline compute it. Odd sizes, so the crop rounds."""
+    dataset = tiny_dataset(count=6, height=91, width=122, seed=3)
+    config = ModelConfig(size=32)
+    images, labels = prepare(dataset, config.size)
+    with random_batches(images, labels, 4, seed=1, prefetch=0) as batches:
+        batch_images, _ = next(batches)
+    indices = batch_indices(len(images), 4, 1, 0)
+    image, aux = jax.jit(train.model_inputs, static_argnums=1)(batch_images, config)
+    expected_image, expected_aux = jax.jit(preprocess.preprocess, static_argnums=1)(
+        dataset.frames[indices], config.size)
+    np.testing.assert_array_equal(np.asarray(image), np.asarray(expected_image))
+    np.testing.assert_array_equal(np.asarray(aux), np.asarray(expected_aux))
 
 
 def test_prepare_rejects_bad_size():

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fsjax import geometry, preprocess
+from fsjax import calibration, geometry, preprocess
 from fsjax.config import CameraConfig, from_dict, to_dict
 from fsjax.errors import FsjaxError
 
@@ -363,7 +363,7 @@ def write(tmp_path, text, name="camera.yaml"):
 
 def test_load_camera_yaml(tmp_path):
     path = write(tmp_path, CAMERA_INFO.format(fx=501.5) + MOUNTING.format(pitch=25))
-    camera = geometry.load_camera_yaml(path)
+    camera = calibration.load_camera_yaml(path)
     assert (camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy) == \
         (640, 480, 501.5, 498.0, 322.5, 241.0)
     assert camera.distortion_model == "plumb_bob"
@@ -371,9 +371,9 @@ def test_load_camera_yaml(tmp_path):
     assert (camera.height_m, camera.pitch_deg, camera.yaw_deg, camera.frame_id) == \
         (0.8, 25.0, 5.0, "base_footprint")
     assert camera.max_range_m == CameraConfig().max_range_m  # not in the file: default
-    overridden = geometry.load_camera_yaml(path, pitch_deg=10.0, max_range_m=4.0)
+    overridden = calibration.load_camera_yaml(path, pitch_deg=10.0, max_range_m=4.0)
     assert (overridden.pitch_deg, overridden.max_range_m, overridden.height_m) == (10.0, 4.0, 0.8)
-    bare = geometry.load_camera_yaml(write(tmp_path, CAMERA_INFO.format(fx=500), "bare.yaml"))
+    bare = calibration.load_camera_yaml(write(tmp_path, CAMERA_INFO.format(fx=500), "bare.yaml"))
     assert (bare.height_m, bare.pitch_deg) == (CameraConfig().height_m, CameraConfig().pitch_deg)
 
 
@@ -410,20 +410,20 @@ def _drop_field(text, field):
 def test_load_camera_yaml_errors_name_the_file_and_field(tmp_path, text, field):
     path = write(tmp_path, text)
     with pytest.raises(FsjaxError) as error:
-        geometry.load_camera_yaml(path)
+        calibration.load_camera_yaml(path)
     message = str(error.value)
     assert str(path) in message and field in message and "\n" not in message
 
 
 def test_load_camera_yaml_missing_file(tmp_path):
     with pytest.raises(FsjaxError, match="nothere.yaml"):
-        geometry.load_camera_yaml(tmp_path / "nothere.yaml")
+        calibration.load_camera_yaml(tmp_path / "nothere.yaml")
 
 
 def test_load_camera_yaml_warns_when_all_ground_is_out_of_range(tmp_path):
     path = write(tmp_path, CAMERA_INFO.format(fx=500) + "mounting:\n  max_range_m: 0.2\n")
     with pytest.warns(UserWarning, match="max_range_m"):
-        geometry.load_camera_yaml(path)
+        calibration.load_camera_yaml(path)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        geometry.load_camera_yaml(path, max_range_m=5.0)
+        calibration.load_camera_yaml(path, max_range_m=5.0)

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fsjax import border, checkpoint, geometry, model, pointcloud
+from fsjax import border, calibration, checkpoint, geometry, model, pointcloud
 from fsjax.cli import main
 from fsjax.config import CameraConfig, ModelConfig, to_dict
 from fsjax.errors import FsjaxError
@@ -35,7 +35,7 @@ def calibration(tmp_path, drop=(), k=K, mounting="", name="camera.yaml"):
 
 def load_error(path, **overrides) -> str:
     with pytest.raises(FsjaxError) as error:
-        geometry.load_camera_yaml(path, **overrides)
+        calibration.load_camera_yaml(path, **overrides)
     message = str(error.value)
     assert message.startswith(f"{path}: ") and "\n" not in message
     return message
@@ -86,20 +86,20 @@ def test_a_mounting_that_sees_no_ground_is_an_error(tmp_path, mounting, fields):
 
 def test_a_mounting_override_that_sees_no_ground_is_an_error(tmp_path):
     path = calibration(tmp_path, mounting="  pitch_deg: 20\n")
-    geometry.load_camera_yaml(path)
+    calibration.load_camera_yaml(path)
     assert "no ground is visible" in load_error(path, pitch_deg=-40.0)
 
 
 def test_ground_beyond_max_range_warns_and_emits_no_point(tmp_path):
     path = calibration(tmp_path, mounting="  height_m: 2.0\n  pitch_deg: 5\n  max_range_m: 1.0\n")
     with pytest.warns(UserWarning, match="beyond field 'max_range_m'"):
-        camera = geometry.load_camera_yaml(path)
+        camera = calibration.load_camera_yaml(path)
     uv = np.stack(np.meshgrid(np.arange(0, 640, 8.0), np.arange(0, 480, 8.0)), -1).reshape(-1, 2)
     points, valid = geometry.pixels_to_ground(uv, camera)
     assert not np.asarray(valid).any() and np.all(np.asarray(points) == 0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        geometry.load_camera_yaml(path, max_range_m=20.0)
+        calibration.load_camera_yaml(path, max_range_m=20.0)
 
 
 def random_maps(seed, count, size):

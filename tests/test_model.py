@@ -65,16 +65,16 @@ def test_gradients_reach_every_parameter():
     assert all(np.all(np.isfinite(np.asarray(g))) for _, g in flat)
 
 
-def test_fast_ops_and_relu6_rewrite_do_not_change_the_function():
+def test_fast_kernels_and_relu6_rewrite_do_not_change_the_function():
     base = ModelConfig(size=32)
     variables = model.init_variables(base, jax.random.PRNGKey(0))
     image = jax.random.uniform(jax.random.PRNGKey(2), (1, 32, 32, 3), minval=-1, maxval=1)
     aux = jax.random.uniform(jax.random.PRNGKey(3), (1, 16, 16, 3), minval=-1, maxval=1)
 
-    def apply(config):  # jitted: one compile per variant instead of one per operation
-        return jax.jit(model.FreespaceNet(config).apply)(variables, image, aux)
+    def apply(config, kernels="fast"):  # jitted: one compile per variant, not per operation
+        return jax.jit(model.FreespaceNet(config, kernels).apply)(variables, image, aux)
 
-    reference = apply(ModelConfig(size=32, fast_ops=False))
+    reference = apply(base, kernels="xla")
     for config in (base, ModelConfig(size=32, relu6_as_relu=True)):
         np.testing.assert_allclose(apply(config), reference, atol=1e-4, rtol=1e-4)
     bf16 = apply(ModelConfig(size=32, dtype="bfloat16"))
@@ -118,3 +118,19 @@ def test_config_validation_and_round_trip():
         from_dict(ModelConfig, {"colour": 1})
     with pytest.raises(FsjaxError, match="aux"):
         from_dict(ModelConfig, {"aux": "yes"})
+
+
+def test_kernels_are_chosen_by_backend_and_overridable(monkeypatch):
+    monkeypatch.delenv("FSJAX_KERNELS", raising=False)
+    assert model.select_kernels() is model.FAST_KERNELS  # these tests run on the CPU
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert model.select_kernels() is model.XLA_KERNELS
+    assert model.select_kernels("fast") is model.FAST_KERNELS
+    monkeypatch.setenv("FSJAX_KERNELS", "fast")
+    assert model.select_kernels() is model.FAST_KERNELS
+    monkeypatch.setenv("FSJAX_KERNELS", "cudnn")
+    with pytest.raises(FsjaxError, match="FSJAX_KERNELS"):
+        model.select_kernels()
+    # the choice is not part of the model's configuration (nor of its checkpoints)
+    assert "fast_ops" not in to_dict(ModelConfig())
+    assert from_dict(ModelConfig, {"size": 64, "fast_ops": False}) == ModelConfig(size=64)

@@ -363,6 +363,7 @@ def test_undistorter_caches_maps_and_handles_stacks(frames):
 ])
 def test_bad_calibration_raises(kwargs, field):
     args = {"K": K, "D": PINHOLE_D, "model": "pinhole", **kwargs}
+    field = field[:-1] + r"(\[\d\])?'"  # the field, or one entry of it: 'K' or 'K[0]'
     with pytest.raises(FsjaxError, match=field):
         pp.Undistorter(**args)
 

@@ -1,7 +1,8 @@
 """Training arrays at the model's input size, and endless, resumable random batches.
 
-:func:`prepare` applies the model's input transform once, host-side (bottom 2/3 crop, then a
-resize to ``S x S``), so a training step only gathers a batch. :func:`random_batches` yields
+:func:`prepare` applies the model's input transform once (the same
+:func:`fsjax.preprocess.crop_and_resize` that inference runs), so a training step only gathers a
+batch. :func:`random_batches` yields
 batches in an order that is a pure function of ``(seed, step)``: a run resumed at
 ``start_step=k`` sees exactly the batches an uninterrupted run would have from step k on.
 Augmentation is not applied here; it runs on device inside the train step
@@ -10,39 +11,28 @@ Augmentation is not applied here; it runs on device inside the train step
 
 from __future__ import annotations
 
-import concurrent.futures
 import functools
-import os
 import queue
 import threading
 from typing import Any, Iterator, Optional
 
-import cv2
 import jax
 import numpy as np
 
+from fsjax import preprocess
 from fsjax.data.dataset import Dataset
 from fsjax.errors import FsjaxError
 
-KEEP = 2 / 3  # fraction of rows kept, from the bottom (the top third is above the horizon)
-
-
-def crop_rows(height: int, keep: float = KEEP) -> slice:
-    """The rows a bottom crop keeps: the last ``round(height * keep)`` (at least one)."""
-    return slice(height - max(1, int(round(height * keep))), height)
-
-
-def nearest_indices(n_in: int, n_out: int) -> np.ndarray:
-    """``(n_out,) int64`` source index of each output pixel centre of a nearest resize."""
-    return np.minimum(((np.arange(n_out) + 0.5) * n_in / n_out).astype(np.int64), n_in - 1)
-
-
-def prepare(dataset: Dataset, size: int, keep: float = KEEP) -> tuple[np.ndarray, np.ndarray]:
+def prepare(dataset: Dataset, size: int, keep: float = preprocess.DEFAULT_KEEP
+            ) -> tuple[np.ndarray, np.ndarray]:
     """A dataset at the network's input size (cached per dataset and size).
 
-    Frames: bottom crop, then :func:`resize_frame` (area-averaging when shrinking, bilinear
-    when enlarging), rounded to uint8. Labels: the same crop, then
-    nearest-neighbour at pixel centres, so labels never mix and ``IGNORE`` stays 255.
+    Frames go through :func:`fsjax.preprocess.crop_and_resize`, the function inference runs
+    on every frame (jitted, once per frame size), so a training example with augmentation off
+    is exactly the model input that ``fsjax eval`` and ``fsjax infer`` would give the network.
+    Labels: the same crop, then nearest neighbour at pixel centres
+    (:func:`fsjax.preprocess.crop_and_resize_labels`), so labels never mix and ``IGNORE``
+    stays 255.
 
     Args:
       dataset: frames ``(N, H, W, 3) uint8`` and labels ``(N, H, W) uint8``.
@@ -50,7 +40,7 @@ def prepare(dataset: Dataset, size: int, keep: float = KEEP) -> tuple[np.ndarray
       keep: fraction of rows kept from the bottom.
 
     Returns:
-      ``(images (N, S, S, 3) uint8, labels (N, S, S) uint8)``, read-only.
+      ``(images (N, S, S, 3) float32 in [0, 255], labels (N, S, S) uint8)``, read-only.
     """
     if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
         raise FsjaxError(f"prepare: 'size' must be a positive integer, got {size!r}")
@@ -59,35 +49,22 @@ def prepare(dataset: Dataset, size: int, keep: float = KEEP) -> tuple[np.ndarray
     return _prepare(dataset, int(size), float(keep))
 
 
+_PREPARE_CHUNK = 32  # frames per device call: bounded memory, one compile per frame size
+
+
 @functools.lru_cache(maxsize=4)
 def _prepare(dataset: Dataset, size: int, keep: float) -> tuple[np.ndarray, np.ndarray]:
-    height, width = dataset.frame_size
-    rows = crop_rows(height, keep)
-    crop_height = rows.stop - rows.start
-    with concurrent.futures.ThreadPoolExecutor(min(8, os.cpu_count() or 1)) as pool:
-        images = np.stack(list(pool.map(lambda frame: resize_frame(frame[rows], size),
-                                        dataset.frames)))
-    labels = dataset.labels[:, rows][:, nearest_indices(crop_height, size)]
-    labels = np.ascontiguousarray(labels[:, :, nearest_indices(width, size)])
+    view = jax.jit(preprocess.crop_and_resize, static_argnums=(1, 2))
+    view_labels = jax.jit(preprocess.crop_and_resize_labels, static_argnums=(1, 2))
+    images, labels = [], []
+    for start in range(0, len(dataset.frames), _PREPARE_CHUNK):
+        chunk = slice(start, start + _PREPARE_CHUNK)
+        images.append(np.asarray(view(dataset.frames[chunk], size, keep)))
+        labels.append(np.asarray(view_labels(dataset.labels[chunk], size, keep)))
+    images, labels = np.concatenate(images), np.concatenate(labels)
     images.setflags(write=False)
     labels.setflags(write=False)
     return images, labels
-
-
-def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
-    """``(H, W, 3) uint8`` -> ``(size, size, 3) uint8``, one axis at a time.
-
-    Each axis is area-averaged when it shrinks (antialiased, like the device-side resize of
-    the model input) and bilinear when it grows; float32 between the two passes.
-    """
-    def interpolation(n_in: int, n_out: int) -> int:
-        return cv2.INTER_AREA if n_out < n_in else cv2.INTER_LINEAR
-
-    height, width = frame.shape[:2]
-    image = cv2.resize(frame.astype(np.float32), (size, height),
-                       interpolation=interpolation(width, size))
-    image = cv2.resize(image, (size, size), interpolation=interpolation(height, size))
-    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
 
 
 def epoch_permutation(num_examples: int, seed: int, epoch: int) -> np.ndarray:
@@ -112,7 +89,7 @@ def batch_indices(num_examples: int, batch_size: int, seed: int, step: int) -> n
 
 
 class BatchIterator:
-    """Endless ``(images (B, S, S, 3) uint8, labels (B, S, S) uint8)`` device batches.
+    """Endless ``(images (B, S, S, 3), labels (B, S, S) uint8)`` device batches.
 
     A background thread gathers and ``jax.device_put``s up to ``prefetch`` batches ahead, so
     the device does not wait for the host. ``step`` is the step of the next batch returned.
@@ -181,7 +158,7 @@ def random_batches(images: np.ndarray, labels: np.ndarray, batch_size: int, seed
     """Endless random batches; the batch at step k depends only on ``(seed, k)``.
 
     Args:
-      images: ``(N, S, S, 3) uint8`` (e.g. from :func:`prepare`).
+      images: ``(N, S, S, 3)`` float32 or uint8 (e.g. from :func:`prepare`).
       labels: ``(N, S, S) uint8``.
       batch_size: ``B``; may exceed N (a batch then spans several epochs).
       seed: non-negative integer that fixes the order.
@@ -190,7 +167,7 @@ def random_batches(images: np.ndarray, labels: np.ndarray, batch_size: int, seed
       sharding: passed to ``jax.device_put`` (default: the default device).
 
     Returns:
-      A :class:`BatchIterator` of ``(images (B, S, S, 3) uint8, labels (B, S, S) uint8)``
+      A :class:`BatchIterator` of ``(images (B, S, S, 3), labels (B, S, S) uint8)``
       device arrays, images ``[batch_indices(N, B, seed, k)]`` at step k.
     """
     return BatchIterator(images, labels, batch_size, seed, start_step, prefetch, sharding)

@@ -1,0 +1,114 @@
+"""``fsjax demo``: the whole system on synthetic scenes, no download — train, score, navigate.
+
+Each stage is a library call (:func:`fsjax.train.train_and_evaluate`, :func:`fsjax.evaluate.evaluate`,
+:func:`fsjax.infer.run`), so the demo is also a worked example of the Python API.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from fsjax.errors import FsjaxError
+
+# Each preset keeps its stage inside the time the README promises on 2 CPU cores
+# (quick <= 2 min, full <= 10 min).
+PRESETS = {
+    "quick": {"size": 64, "width": 192, "height": 144, "train": 48, "test": 8, "epochs": 6,
+              "batch": 8},
+    "full": {"size": 128, "width": 320, "height": 240, "train": 384, "test": 32, "epochs": 8,
+             "batch": 8},
+}
+PRETRAINED_NAME = "mobilenet_v2_1.0_224_quant.tflite"
+PRETRAINED_URL = ("https://github.com/google-coral/test_data/raw/master/"
+                  "mobilenet_v2_1.0_224_quant.tflite")
+
+
+def find_pretrained(explicit: str | Path | None = None) -> Path | None:
+    """The ImageNet TFLite file: ``explicit`` (--pretrained), else ``$FSJAX_ASSETS/<name>``,
+    ``./<name>``, ``~/.cache/fsjax/<name>``; None when there is none. Nothing outside those is
+    searched."""
+    if explicit:
+        if not Path(explicit).is_file():
+            raise FsjaxError(f"{explicit}: --pretrained file not found")
+        return Path(explicit)
+    assets = os.environ.get("FSJAX_ASSETS")
+    candidates = [Path(assets) / PRETRAINED_NAME if assets else None, Path(PRETRAINED_NAME),
+                  Path.home() / ".cache" / "fsjax" / PRETRAINED_NAME]
+    return next((c for c in candidates if c is not None and c.is_file()), None)
+
+
+def run(out: str | Path, quick: bool = False, seed: int = 0,
+        pretrained: str | Path | None = None) -> dict:
+    """Train on rendered scenes, score on held-out ones, run the navigation pipeline.
+
+    Returns the summary (also written to ``OUT/summary.json``): where every output is, the
+    held-out mIoU and freespace IoU, the wall time.
+    """
+    from fsjax import checkpoint, evaluate, infer, train, visualize
+    from fsjax.config import ModelConfig, TrainConfig
+    from fsjax.data import synthetic
+    from fsjax.data.spec import load_dataset
+    from fsjax.model import FreespaceNet
+
+    preset = PRESETS["quick" if quick else "full"]
+    out = Path(out)
+    run_dir, navigation = out / "model", out / "navigation"
+    for stale in (run_dir, navigation):  # a demo always starts over
+        shutil.rmtree(stale, ignore_errors=True)
+    started = time.perf_counter()
+    weights = find_pretrained(pretrained)
+    print(f"fsjax demo ({'quick' if quick else 'full'}): {preset['train']} training scenes "
+          f"{preset['width']}x{preset['height']}, model {preset['size']}x{preset['size']}, backbone "
+          + (f"ImageNet from {weights}" if weights else "from scratch"), file=sys.stderr)
+    if weights is None:
+        print(f"fsjax demo: no {PRETRAINED_NAME} in $FSJAX_ASSETS, ./ or ~/.cache/fsjax/: the "
+              f"backbone trains from scratch (weaker). Get it with\n  curl -LO {PRETRAINED_URL}\n"
+              f"and run the demo again in that folder (or pass --pretrained FILE)", file=sys.stderr)
+
+    scenes = f"synthetic:?seed={seed}&width={preset['width']}&height={preset['height']}"
+    print("\n== train", file=sys.stderr)
+    train.train_and_evaluate(
+        f"{scenes}&n={preset['train']}", run_dir, ModelConfig(size=preset["size"]),
+        TrainConfig(epochs=preset["epochs"], samples_per_epoch=preset["train"],
+                    batch_size=preset["batch"], seed=seed, eval_every=0,
+                    learning_rate=TrainConfig().learning_rate if weights else 1e-3),
+        val_data=f"{scenes}&n={preset['test']}", pretrained=weights)
+
+    # Held-out scenes (the test split: seeds no training scene uses), scored like CamVid.
+    print("\n== evaluate", file=sys.stderr)
+    held_out = load_dataset(f"{scenes}&n={preset['test']}&fixed_camera=1", "test")
+    model_config, variables, _ = checkpoint.load_for_inference(run_dir)
+    metrics = evaluate.evaluate(FreespaceNet(model_config), variables, held_out.frames,
+                                held_out.labels)
+    frames_dir = synthetic.write_folder(out / "scenes", split="test", seed=seed,
+                                        n=preset["test"], width=preset["width"],
+                                        height=preset["height"], fixed_camera=True)
+    print("\n== navigate", file=sys.stderr)
+    navigated = infer.run(infer.InferOptions(checkpoint=str(run_dir), input=str(frames_dir / "images"),
+                                             out=str(navigation), pcd=True, bag=True))
+    visualize.write_png(out / "inputs.png", visualize.input_panels(held_out.frames[0], labels=True))
+    summary = {"out": str(out), "wall_s": round(time.perf_counter() - started, 1),
+               "held_out_scenes": metrics["n_images"], "miou": metrics["miou"],
+               "iou_free": metrics["iou_free"], "pretrained": str(weights) if weights else None,
+               "checkpoint": str(run_dir), "overlays": str(navigation / "overlays"),
+               "pcd": str(navigation / "pcd"), "bag": str(navigation / "points.bag"),
+               "birdseye": str(navigation / "birdseye.png"), "inputs": str(out / "inputs.png"),
+               "scenes": str(frames_dir), "navigation": navigated["line"]}
+    checkpoint.write_json(out / "summary.json", summary)
+    return summary
+
+
+def summary_lines(summary: dict) -> list[str]:
+    """The demo's closing report, one line per output."""
+    lines = [f"\nfsjax demo finished in {summary['wall_s']:.0f} s",
+             f"  held-out synthetic scenes: {summary['held_out_scenes']}, mIoU "
+             f"{summary['miou']:.3f}, freespace IoU {summary['iou_free']:.3f}",
+             f"  navigation: {summary['navigation'].removeprefix('fsjax infer: ')}"]
+    lines += [f"  {key:<11} {summary[key]}" for key in
+              ("checkpoint", "scenes", "overlays", "birdseye", "pcd", "bag", "inputs")]
+    lines.append(f"  summary     {Path(summary['out']) / 'summary.json'}")
+    return lines
