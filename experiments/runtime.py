@@ -30,7 +30,7 @@ NAME = "runtime"
 DTYPES = ("float32", "bfloat16")
 QUICK = dict(sizes=(32, 64), repeats=2, warmup=1)
 FULL = dict(sizes=(224, 512, 768), repeats=10, warmup=3)
-# The paper's figures, ms per 224 x 224 frame (DESIGN.md, "Runtime"): (platform, FP32, FP16).
+# The paper's figures, ms per 224 x 224 frame (docs/DESIGN.md, "Runtime"): (platform, FP32, FP16).
 PAPER_224 = (("Jetson TX2 CPU", 277, None), ("Jetson TX2 GPU", 63, 57),
              ("Jetson TX2 TensorRT", 24, 18), ("GTX 1080Ti", 8, None))
 # ms at 224 / 512 / 768: (platform, precision, {size: ms}).

@@ -1,7 +1,7 @@
 """Border points of a freespace map: vertical lines, polar rays, contours.
 
 Where free space ends is where the obstacles (and drop-offs) begin. Three ways to sample that
-border (DESIGN.md, "From freespace map to navigation"), each a pure, jit-able function of one
+border (docs/DESIGN.md, "Navigation"), each a pure, jit-able function of one
 ``(H, W)`` map that returns a fixed number of points plus masks:
 
 * :func:`vertical_border` -- ``n`` columns uniformly across the width, the lowest border pixel on

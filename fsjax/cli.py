@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import time
 from pathlib import Path
@@ -24,32 +23,10 @@ def _model_config_from_args(args, size: int):
 
 def cmd_info(args) -> int:
     """Print the model configuration, parameter count and FLOPs per frame for each size."""
-    import jax
+    from fsjax import info
 
-    from fsjax import __version__, model
-    from fsjax.config import to_dict
-
-    rows = []
-    for size in args.size:
-        config = _model_config_from_args(args, size)
-        variables = model.abstract_variables(config)
-        rows.append({"config": to_dict(config),
-                     "parameters": model.count_params(variables["params"]),
-                     "flops_per_frame": model.count_flops(config)})
-    if args.json:
-        print(json.dumps({"fsjax": __version__, "jax": jax.__version__,
-                          "devices": [str(d) for d in jax.devices()], "models": rows}, indent=2))
-        return 0
-    print(f"fsjax {__version__}  jax {jax.__version__}  python {platform.python_version()}")
-    print(f"devices: {', '.join(str(d) for d in jax.devices())}")
-    for row in rows:
-        c = row["config"]
-        print(f"\nFreespaceNet  size {c['size']}x{c['size']}  aux {'on' if c['aux'] else 'off'}  "
-              f"pyramid {'on' if c['pyramid'] else 'off'}  dtype {c['dtype']}  "
-              f"relu6 {'relu(x)-relu(x-6)' if c['relu6_as_relu'] else 'clip'}")
-        print(f"  parameters       {row['parameters']:>14,d}  ({row['parameters'] / 1e6:.2f} M)")
-        print(f"  FLOPs per frame  {row['flops_per_frame']:>14,d}  ({row['flops_per_frame'] / 1e9:.2f} G"
-              f" = {row['flops_per_frame'] / 2e9:.2f} G multiply-adds)")
+    report = info.report([_model_config_from_args(args, size) for size in args.size])
+    print(json.dumps(report, indent=2) if args.json else "\n".join(info.format_report(report)))
     return 0
 
 
@@ -207,19 +184,9 @@ def cmd_export(args) -> int:
 
 def cmd_eval_nav(args) -> int:
     """Navigation accuracy of the border methods on synthetic scenes with exact boundaries."""
-    from fsjax import border, navmetrics
+    from fsjax import navmetrics
 
-    methods = [m for m in args.methods.split(",") if m]
-    unknown = [m for m in methods if m not in border.METHODS]
-    if not methods or unknown:
-        raise FsjaxError(f"--methods: must be a comma-separated list of {', '.join(border.METHODS)}, "
-                         f"got {args.methods!r}")
-    try:
-        points = [int(p) for p in args.points.split(",") if p]
-    except ValueError:
-        points = []
-    if not points or min(points) < 2:
-        raise FsjaxError(f"--points: must be comma-separated integers >= 2, got {args.points!r}")
+    methods, points = navmetrics.parse_methods(args.methods), navmetrics.parse_points(args.points)
     sources = {"true": lambda frames: frames.free}
     if args.checkpoint:
         sources["model"] = navmetrics.model_mask_fn(args.checkpoint)
@@ -232,13 +199,8 @@ def cmd_eval_nav(args) -> int:
     if args.json:
         print(json.dumps({"scenes": args.scenes, "seed": args.seed, "width": args.width,
                           "height": args.height, "rows": rows}))
-        return 0
-    print(f"{'masks':<6} {'method':<9} {'points':>6} {'coverage@5cm':>13} {'median cm':>10} "
-          f"{'p95 cm':>8} {'false free':>11} {'scored':>7}")
-    for r in rows:
-        print(f"{r['masks']:<6} {r['method']:<9} {r['points_per_frame']:>6} {100 * r['coverage']:>12.1f}% "
-              f"{r['error_median_cm']:>10.1f} {r['error_p95_cm']:>8.1f} {100 * r['false_free']:>10.2f}% "
-              f"{r['points']:>7}")
+    else:
+        print("\n".join(navmetrics.format_rows(rows)))
     return 0
 
 

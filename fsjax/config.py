@@ -62,7 +62,7 @@ def from_dict(cls: type[T], values: Mapping[str, Any], where: str = "config") ->
 
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
-    """The FreespaceNet architecture (DESIGN.md, "Network").
+    """The FreespaceNet architecture (docs/DESIGN.md, "Network").
 
     Attributes:
       size: input height = width in pixels; any multiple of 16 (the paper: 224).
@@ -300,7 +300,7 @@ LOSSES = ("bce", "softmax_ce")
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """How to train (DESIGN.md, "Training"); the paper's recipe by default, but for the epochs.
+    """How to train (docs/DESIGN.md, "Training"); the paper's recipe by default, but for the epochs.
 
     The learning rate follows the paper's "poly" decay per epoch:
     ``lr(epoch) = learning_rate * ((epochs - epoch) / epochs) ** poly_power``.

@@ -1,6 +1,6 @@
 """FreespaceNet (Singhani 2019) and the MobileNetV2 pieces it is built from, in Flax linen.
 
-Layer for layer as in DESIGN.md, "Network":
+Layer for layer as in docs/DESIGN.md, "Network":
 
     image (B,S,S,3) --MobileNetV2 stem + 13 blocks--> (B,S/16,S/16,96)
       --2 inverted residuals (6, 160)--> --1x1 conv 256-->

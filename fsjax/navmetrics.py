@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fsjax import border, geometry
+from fsjax.errors import FsjaxError
 
 TOLERANCE_M = 0.05
 
@@ -230,3 +231,35 @@ def model_mask_fn(checkpoint_dir) -> Callable:
     config, variables, _ = checkpoint.load_for_inference(Path(checkpoint_dir))
     predict = evaluate.make_predict_fn(FreespaceNet(config))
     return lambda frames: predict(variables, frames.rgb)
+
+
+def parse_methods(text: str) -> list[str]:
+    """``--methods polar,vertical`` -> the listed border methods (FsjaxError on a bad list)."""
+    methods = [m for m in text.split(",") if m]
+    unknown = [m for m in methods if m not in border.METHODS]
+    if not methods or unknown:
+        raise FsjaxError(f"--methods: must be a comma-separated list of {', '.join(border.METHODS)}, "
+                         f"got {text!r}")
+    return methods
+
+
+def parse_points(text: str) -> list[int]:
+    """``--points 16,32,64`` -> point counts, each at least 2 (FsjaxError otherwise)."""
+    try:
+        points = [int(p) for p in text.split(",") if p]
+    except ValueError:
+        points = []
+    if not points or min(points) < 2:
+        raise FsjaxError(f"--points: must be comma-separated integers >= 2, got {text!r}")
+    return points
+
+
+def format_rows(rows: Sequence[dict]) -> list[str]:
+    """The ``fsjax eval-nav`` table, a header and one line per row."""
+    lines = [f"{'masks':<6} {'method':<9} {'points':>6} {'coverage@5cm':>13} {'median cm':>10} "
+             f"{'p95 cm':>8} {'false free':>11} {'scored':>7}"]
+    for r in rows:
+        lines.append(f"{r['masks']:<6} {r['method']:<9} {r['points_per_frame']:>6} "
+                     f"{100 * r['coverage']:>12.1f}% {r['error_median_cm']:>10.1f} "
+                     f"{r['error_p95_cm']:>8.1f} {100 * r['false_free']:>10.2f}% {r['points']:>7}")
+    return lines

@@ -2,7 +2,7 @@
 
 The last stage of the chain. Inputs per frame are points ``(N, 3) float32`` in the robot base
 frame (REP 103: x forward, y left, z up, metres), their validity ``(N,) bool`` and one scalar
-intensity, the frame's blur factor (variance of the absolute Laplacian, DESIGN.md), so sharper
+intensity, the frame's blur factor (variance of the absolute Laplacian, docs/DESIGN.md), so sharper
 frames weigh more in a costmap.
 
 * Pure JAX (jit/vmap-able): :func:`intensity_from_blur`, :func:`blur_weight`,

@@ -1,6 +1,6 @@
 """Frame preprocessing: crop, resize, normalise, greyscale, gradient filters, blur factor.
 
-The network input (DESIGN.md, "Input"): the undistorted RGB frame's bottom 2/3, resized to
+The network input (docs/DESIGN.md, "Input"): the undistorted RGB frame's bottom 2/3, resized to
 S x S (S a multiple of 16, default 224), scaled from [0, 255] to [-1, 1]. The auxiliary input
 ("Auxiliary input"): |Sobel X|, |Sobel Y| and |Laplacian| of the resized frame's greyscale,
 saturated at 255 like OpenCV's ``convertScaleAbs``, 2x2-mean downsampled to S/2 x S/2 and

@@ -1,6 +1,6 @@
 """ImageNet MobileNetV2 weights from TensorFlow Lite files, mapped onto :mod:`fsjax.model`.
 
-Known to work (DESIGN.md, "Pretrained weights"), both in ``../shared/assets``:
+Known to work (docs/DESIGN.md, "Pretrained weights"), both in ``../shared/assets``:
 
 * ``mobilenet_v2_1.0_224_quant.tflite``, the official TF-slim model: uint8 weights with one
   scale and zero point per tensor.

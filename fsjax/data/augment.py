@@ -5,7 +5,7 @@ dataclass) and runs on device inside the train step::
 
     images, labels = jax.jit(augment_batch, static_argnames="cfg")(key, images, labels, cfg)
 
-One sample's augmentation (DESIGN.md, "Training"; defaults from the reference code):
+One sample's augmentation (docs/DESIGN.md, "Training"; defaults from the reference code):
 
 1. one random affine map about the image centre - zoom ~N(1, 0.04), horizontal flip with
    p = 0.5, shear ~N(0, 3 deg), rotation ~N(0, 3 deg), shift ~N(0, 0.03) of the size - applied
