@@ -261,6 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fsjax", description="Real-time freespace segmentation (obstacles and drop-offs) in JAX.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks for errors")
+    parser.add_argument("--kernels", choices=("auto", "fast", "xla"),
+                        help="convolution kernels: fsjax's CPU-tuned forms (fast), XLA's own (xla), "
+                             "or by backend (auto, the default; sets $FSJAX_KERNELS)")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     info = commands.add_parser("info", help="model configuration, parameter count and FLOPs")
@@ -394,6 +397,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.kernels:
+        import os
+        os.environ["FSJAX_KERNELS"] = args.kernels  # read by fsjax.model.select_kernels
     try:
         return args.run(args)
     except FsjaxError as error:

@@ -76,13 +76,45 @@ def _check_options(method: str, n_points: int, blur_scale: float) -> None:
         raise FsjaxError(f"pipeline: blur_scale must be a number >= 0, got {blur_scale!r}")
 
 
+def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_points: int,
+            blur_scale: float, keep: float, frames_undistorted: bool,
+            max_range_px: float | None) -> tuple[Callable, Callable]:
+    """The pipeline's two stages: ``network(variables, frames (B,H,W,3)) -> free (B,S,S) bool``
+    on a whole batch, and ``navigate(free (S,S), frame (H,W,3)) -> PipelineOutput`` per frame."""
+    _check_options(method, n_points, blur_scale)
+    model = FreespaceNet(model_config)
+    size = model_config.size
+
+    def network(variables, frames):
+        if frames.ndim != 4 or frames.shape[-1] != 3:
+            raise FsjaxError(f"pipeline: expected (B, H, W, 3) frames, got shape {frames.shape}")
+        if tuple(frames.shape[1:3]) != (camera.height, camera.width):
+            raise FsjaxError(f"pipeline: frames are {frames.shape[2]}x{frames.shape[1]} but the "
+                             f"camera is calibrated for {camera.width}x{camera.height}; use "
+                             f"CameraConfig.scaled_to")
+        image, aux = preprocess.preprocess(frames.astype(jnp.uint8), size, keep)
+        return freespace_map(model.apply(variables, image, aux if model_config.aux else None)) != 0
+
+    def navigate(free, frame) -> PipelineOutput:
+        found = border_lib.border_points(free, method, n_points, max_range_px=max_range_px)
+        points, point_valid = geometry.model_pixels_to_ground(
+            found.uv, found.valid, camera, size, keep, distorted=not frames_undistorted)
+        blur = preprocess.blur_factor(preprocess.to_grey(frame.astype(jnp.uint8)))
+        intensity = jnp.where(point_valid, intensity_from_blur(blur, blur_scale), 0.0)
+        return PipelineOutput(free, found.uv, found.valid, found.hit, points, point_valid,
+                              intensity, blur)
+
+    return network, navigate
+
+
 def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
                   keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
                   max_range_px: float | None = None) -> Callable:
     """The single-frame pipeline ``(variables, frame (H, W, 3) uint8) -> PipelineOutput``.
 
-    Pure and not jitted (``jax.jit`` or ``jax.vmap`` it). All arguments here are static.
+    Pure and not jitted. All arguments here are static. To run many frames, use
+    :func:`make_pipeline`, which runs the network once on the whole batch.
 
     Args:
       model_config: the network (its ``size`` is S).
@@ -95,28 +127,13 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
         the camera has no distortion; False to undistort the border pixels here.
       max_range_px: polar/vertical no-return range in model pixels (see fsjax.border).
     """
-    _check_options(method, n_points, blur_scale)
-    model = FreespaceNet(model_config)
-    size = model_config.size
+    network, navigate = _stages(model_config, camera, method, n_points, blur_scale, keep,
+                                frames_undistorted, max_range_px)
 
     def frame_fn(variables, frame) -> PipelineOutput:
         if frame.ndim != 3 or frame.shape[-1] != 3:
             raise FsjaxError(f"pipeline: expected an (H, W, 3) frame, got shape {frame.shape}")
-        if tuple(frame.shape[:2]) != (camera.height, camera.width):
-            raise FsjaxError(f"pipeline: frames are {frame.shape[1]}x{frame.shape[0]} but the "
-                             f"camera is calibrated for {camera.width}x{camera.height}; use "
-                             f"CameraConfig.scaled_to")
-        frame = frame.astype(jnp.uint8)
-        image, aux = preprocess.preprocess(frame[None], size, keep)
-        logits = model.apply(variables, image, aux if model_config.aux else None)
-        free = freespace_map(logits)[0] != 0
-        found = border_lib.border_points(free, method, n_points, max_range_px=max_range_px)
-        points, point_valid = geometry.model_pixels_to_ground(
-            found.uv, found.valid, camera, size, keep, distorted=not frames_undistorted)
-        blur = preprocess.blur_factor(preprocess.to_grey(frame))
-        intensity = jnp.where(point_valid, intensity_from_blur(blur, blur_scale), 0.0)
-        return PipelineOutput(free, found.uv, found.valid, found.hit, points, point_valid,
-                              intensity, blur)
+        return navigate(network(variables, frame[None])[0], frame)
 
     return frame_fn
 
@@ -126,15 +143,17 @@ def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str =
                   keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
                   max_range_px: float | None = None) -> Callable:
     """The batched pipeline, jitted: ``(variables, frames (B, H, W, 3) uint8) -> PipelineOutput``
-    with a leading ``B`` axis on every field (see :class:`PipelineOutput`).
+    with a leading ``B`` axis on every field (see :class:`PipelineOutput`); arguments as
+    :func:`make_frame_fn`.
 
-    ``jax.vmap`` of :func:`make_frame_fn` (same arguments), so each frame's result does not
-    depend on the others in its batch. The returned function has ``.lower`` for ahead-of-time
-    compilation.
+    The network runs once on the whole batch, so it picks the kernels ``fsjax bench`` picks at
+    that batch size (a ``vmap`` would show it batch 1); the border and the projection are
+    ``vmap``-ed per frame. Each frame's result does not depend on the others in its batch. The
+    returned function has ``.lower`` for ahead-of-time compilation.
     """
-    frame_fn = make_frame_fn(model_config, camera, method, n_points, blur_scale, keep,
-                             frames_undistorted, max_range_px)
-    return jax.jit(jax.vmap(frame_fn, in_axes=(None, 0)))
+    network, navigate = _stages(model_config, camera, method, n_points, blur_scale, keep,
+                                frames_undistorted, max_range_px)
+    return jax.jit(lambda variables, frames: jax.vmap(navigate)(network(variables, frames), frames))
 
 
 def freeze(pipeline_fn: Callable, variables) -> Callable:

@@ -134,3 +134,16 @@ def test_kernels_are_chosen_by_backend_and_overridable(monkeypatch):
     # the choice is not part of the model's configuration (nor of its checkpoints)
     assert "fast_ops" not in to_dict(ModelConfig())
     assert from_dict(ModelConfig, {"size": 64, "fast_ops": False}) == ModelConfig(size=64)
+
+
+def test_cli_kernels_flag_sets_the_choice(monkeypatch):
+    from fsjax import cli
+    monkeypatch.setenv("FSJAX_KERNELS", "auto")  # restored after the test, whatever main sets
+    seen = {}
+    parser = cli.build_parser()
+    args = parser.parse_args(["--kernels", "xla", "info", "--size", "32"])
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    monkeypatch.setattr(parser, "parse_args", lambda argv=None: args)
+    args.run = lambda a: seen.setdefault("kernels", model.select_kernels()) and 0
+    cli.main([])
+    assert seen["kernels"] is model.XLA_KERNELS

@@ -171,3 +171,23 @@ def test_undistorter_keeps_the_camera_matrix():
     frame = np.zeros((lens.height, lens.width, 3), np.uint8)
     frame[239:242, 318:322] = 255
     assert undistort(frame)[240, 320, 0] == 255
+
+
+def test_the_network_sees_the_whole_batch(monkeypatch):
+    """The pipeline runs the network on the batch (not under vmap, which would show it batch 1),
+    so its kernel choices are those of `fsjax bench` at the same batch size."""
+    from fsjax import model as model_lib
+    seen = []
+
+    def recording(fn):
+        def wrapped(x, *args, **kwargs):
+            seen.append(x.shape[0])
+            return fn(x, *args, **kwargs)
+        return wrapped
+
+    variables = jax.eval_shape(lambda: model_lib.init_variables(MODEL, jax.random.PRNGKey(0)))
+    kernels = model_lib.Kernels(*map(recording, model_lib.FAST_KERNELS))
+    monkeypatch.setattr(model_lib, "select_kernels", lambda choice=None: kernels)
+    frames = jax.ShapeDtypeStruct((8, CAMERA.height, CAMERA.width, 3), np.uint8)
+    jax.eval_shape(pipeline.make_pipeline(MODEL, CAMERA, "polar", POINTS), variables, frames)
+    assert seen and set(seen) == {8}, set(seen)
