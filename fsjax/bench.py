@@ -5,8 +5,8 @@ Every figure is the median wall time of ``repeats`` runs after a first call; the
 synchronous with ``jax.block_until_ready``. Nothing here prints: :func:`run_suite` reports
 each result through an optional callback as it lands and returns everything as one dict.
 
-Peers (a PyTorch transcription, ONNX Runtime on the exported model) live outside the
-package, in ``experiments/peers``; the suite takes them as :class:`Peer` objects and pairs
+Peers (a PyTorch transcription, ONNX Runtime on the exported model) live in
+:mod:`fsjax.peers`, imported only when ``fsjax bench`` asks for them; the suite takes them as :class:`Peer` objects and pairs
 each peer figure with the fsjax figure of the same task, size, batch and dtype. fsjax and
 its peers on one case are timed interleaved (:func:`time_fns`): on a shared, noisy machine
 their ratio is then far steadier than their absolute times.

@@ -420,28 +420,15 @@ def cmd_infer(args) -> int:
     return 0
 
 
-def _load_peers(threads: int, wanted):
-    """Peers from the source checkout's experiments/peers (benchmark-only; not installed)."""
-    root = Path(__file__).resolve().parents[1]
-    if not (root / "experiments" / "peers").is_dir():
-        return [], ["peers: experiments/peers not found (run from a source checkout)"]
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
-    from experiments.peers import load_peers
-    peers, notes = load_peers(threads)
-    if wanted is not None:
-        peers = [p for p in peers if p.name in wanted]
-    return peers, notes
-
-
 def cmd_bench(args) -> int:
     """Time inference, training, border + projection and the pipeline; peers in the same run."""
     import os
 
     from fsjax import bench
+    from fsjax.peers import load_peers
 
     threads = os.cpu_count() or 1
-    peers, notes = ([], ["peers: off (--no-peers)"]) if args.no_peers else _load_peers(threads, args.peers)
+    peers, notes = ([], ["peers: off (--no-peers)"]) if args.no_peers else load_peers(threads, args.peers)
     out = sys.stderr if args.json else sys.stdout
     machine = bench.machine_info()
     print(f"fsjax bench on {machine['cpu']} ({machine['cores']} cores; {' '.join(machine['cpu_features'])})",

@@ -1,9 +1,11 @@
-"""Shared test fixtures: locating ../shared and the skip-or-fail policy for it.
+"""Shared test fixtures: locating ../shared, and the skip-or-fail policy for it and for extras.
 
-Tests that need ../shared (real CamVid frames, the TFLite files) skip with a reason when it
-is absent, and *fail* instead when FSJAX_REQUIRE_ASSETS=1 (as CI sets it).
+Tests that need ../shared (real CamVid frames, the TFLite files) or an optional package (the
+dev extra: torch, onnxruntime, jax2onnx, ...) skip with a reason when it is absent, and *fail*
+instead when FSJAX_REQUIRE_ASSETS=1 (as CI sets it), so CI cannot silently lose a suite.
 """
 
+import importlib
 import os
 import shutil
 import tempfile
@@ -30,15 +32,28 @@ def pytest_sessionfinish(session, exitstatus):
 SHARED_DIR = Path(__file__).resolve().parents[1].parent / "shared"
 
 
+def _missing(message: str):
+    """Skip, or fail when FSJAX_REQUIRE_ASSETS=1 (CI: nothing may be silently left out)."""
+    if os.environ.get("FSJAX_REQUIRE_ASSETS") == "1":
+        pytest.fail(message + " and FSJAX_REQUIRE_ASSETS=1 is set")
+    pytest.skip(message)
+
+
 def require_shared(*relative: str) -> Path:
     """Path to ../shared (or a file/folder in it); skip, or fail under FSJAX_REQUIRE_ASSETS=1."""
     path = SHARED_DIR.joinpath(*relative)
     if path.exists():
         return path
-    message = f"needs {path} (the project's ../shared folder)"
-    if os.environ.get("FSJAX_REQUIRE_ASSETS") == "1":
-        pytest.fail(message + " and FSJAX_REQUIRE_ASSETS=1 is set")
-    pytest.skip(message)
+    _missing(f"needs {path} (the project's ../shared folder)")
+
+
+def require_module(name: str, extra: str = "dev"):
+    """The imported module ``name`` (an optional dependency); skip when it is not installed, or
+    fail under FSJAX_REQUIRE_ASSETS=1. Replaces ``pytest.importorskip``, which always skips."""
+    try:
+        return importlib.import_module(name)
+    except ImportError as error:
+        _missing(f"needs {name} (pip install -e \".[{extra}]\"): {error}")
 
 
 @pytest.fixture

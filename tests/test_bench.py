@@ -2,17 +2,14 @@
 and the PyTorch peer computes the same function as fsjax."""
 
 import json
-import sys
-from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
+from conftest import require_module
 from fsjax import bench, cli, model
 from fsjax.config import ModelConfig
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _numpy_peer(config, variables, batch):
@@ -89,10 +86,9 @@ def test_cli_bench_json(capsys):
 
 @pytest.fixture(scope="module")
 def torch_peer():
-    torch = pytest.importorskip("torch", reason="torch (the bench extra) is not installed")
+    torch = require_module("torch", extra="bench")
     torch.set_num_threads(1)  # tiny tensors: threads only contend with other work
-    sys.path.insert(0, str(ROOT))
-    from experiments.peers import torch_freespace
+    from fsjax.peers import torch_freespace
     return torch_freespace
 
 

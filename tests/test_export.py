@@ -6,6 +6,7 @@ import jax
 import numpy as np
 import pytest
 
+from conftest import require_module
 from fsjax import checkpoint, cli, export, model
 from fsjax.bench import random_inputs
 from fsjax.config import ModelConfig, to_dict
@@ -44,8 +45,8 @@ def test_stablehlo_round_trip(variables, inputs):
 
 
 def test_onnx_runtime_equals_jax_with_and_without_the_relu6_rewrite(variables, inputs):
-    pytest.importorskip("jax2onnx", reason="jax2onnx is not installed (pip install -e \".[export]\")")
-    pytest.importorskip("onnxruntime", reason="onnxruntime is not installed (pip install -e \".[export]\")")
+    require_module("jax2onnx", extra="export")
+    require_module("onnxruntime", extra="export")
     expected = _expected(CONFIG, variables, inputs)
     for rewrite in (False, True):
         proto = export.export_onnx(CONFIG, variables, batch=2, relu6_as_relu=rewrite)

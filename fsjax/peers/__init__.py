@@ -1,0 +1,24 @@
+"""Benchmark peers of fsjax: the same network in PyTorch, and ONNX Runtime on fsjax's export.
+
+Imported only by ``fsjax bench``; their packages come with the bench extra
+(``pip install "fsjax[bench]"``). :func:`load_peers` returns the :class:`fsjax.bench.Peer`
+objects whose packages are installed and a note for each group that is not.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+
+def load_peers(threads: int, wanted=None) -> tuple[list, list[str]]:
+    """(peers, notes): every available peer (only those named in ``wanted`` if given), using
+    ``threads`` threads; why others are missing."""
+    peers, notes = [], []
+    for module in ("torch_freespace", "onnx_runtime"):
+        try:
+            peers += importlib.import_module(f"{__name__}.{module}").peers(threads)
+        except ImportError as error:
+            notes.append(f"{module}: unavailable ({error}; pip install \"fsjax[bench]\")")
+    if wanted is not None:
+        peers = [p for p in peers if p.name in wanted]
+    return peers, notes
