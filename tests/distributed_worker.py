@@ -7,7 +7,9 @@ process of a ``jax.distributed`` run) needs its own interpreter. Usage::
 
 JSON keys: ``out`` (run folder), ``dump`` (.npz written with the final variables and metrics),
 ``mesh`` (train on the data mesh; else the plain one-device step), ``resume``, ``augment``,
-``fsdp``, and for multi-process runs ``coordinator``, ``num_processes``, ``process_id``.
+``fsdp``, ``steps`` (default 3), ``lr`` (default 6e-4, the real rate), and for multi-process runs
+``coordinator``, ``num_processes``, ``process_id``. ``replay``: instead of training, step along
+the one-device trajectory (see :func:`replay`).
 """
 
 import json
@@ -33,6 +35,12 @@ def tiny_dataset(n=12, size=SIZE, seed=0):
     return images, labels
 
 
+def validation_set():
+    """Whole 48x48 frames, no void pixel (so a folder dataset of them has the same labels)."""
+    frames, labels = tiny_dataset(n=3, size=48, seed=1)
+    return frames, np.where(labels == 255, 0, labels).astype(np.uint8)
+
+
 def main(spec: dict) -> None:
     from fsjax import distributed
     if spec.get("num_processes"):
@@ -45,12 +53,15 @@ def main(spec: dict) -> None:
     from fsjax.data.batches import random_batches
 
     images, labels = tiny_dataset()
-    val_frames, val_labels = tiny_dataset(n=3, size=48, seed=1)
+    val_frames, val_labels = validation_set()
     model_config = ModelConfig(size=SIZE)
-    train_config = TrainConfig(epochs=1, samples_per_epoch=STEPS * BATCH, batch_size=BATCH,
+    steps = spec.get("steps", STEPS)
+    train_config = TrainConfig(epochs=1, samples_per_epoch=steps * BATCH, batch_size=BATCH,
                                learning_rate=spec.get("lr", 6e-4), augment=spec.get("augment", False),
                                checkpoint_every=1, keep=5)
     mesh = distributed.data_mesh() if spec.get("mesh") else None
+    if spec.get("replay"):
+        return replay(spec, model_config, train_config, images, labels, mesh)
     if spec.get("restored_dump"):  # the latest checkpoint as this device count restores it
         save_restored(spec, model_config, train_config, mesh)
     sharding = distributed.batch_sharding(mesh) if mesh is not None else None
@@ -72,6 +83,53 @@ def main(spec: dict) -> None:
     flat["devices"] = np.asarray(jax.device_count())
     flat["local_devices"] = np.asarray(jax.local_device_count())
     np.savez(spec["dump"], **flat)
+
+
+def replay(spec, model_config, train_config, images, labels, mesh) -> None:
+    """Step by step along the one-device trajectory: from the one-device state after step k,
+    one step of each of the one-device, the data-parallel and the FSDP train steps on batch k.
+
+    Free-running trajectories at the real learning rate part by float noise amplified ~100x a
+    step (Adam's first steps are sign descent, and gradient elements near zero take their sign
+    from the summation order), so two correct runs cannot be compared leaf by leaf after a few
+    steps; the step from a common state can. Dumps, per step and step function, the loss,
+    gradient norm, batch-norm statistics, parameters and the gradient (from Adam's ``mu``).
+    """
+    import jax
+
+    from fsjax import distributed, train
+    from fsjax.data.batches import random_batches
+
+    steps = {"one": train.make_train_step(model_config, train_config),
+             "mesh": train.make_train_step(model_config, train_config, mesh=mesh),
+             "fsdp": train.make_train_step(model_config, train_config, mesh=mesh, fsdp=True)}
+    template = train.create_train_state(model_config, train_config)
+    current = distributed.host_copy(train.state_tree(template))
+    batches = random_batches(images, labels, BATCH, train_config.seed)
+    sharding = distributed.batch_sharding(mesh)
+    dump = {f"0 one {key}": value for key, value in flatten({"params": current["params"]}).items()}
+    for k in range(spec.get("steps", STEPS)):
+        batch_images, batch_labels = next(batches)
+        for name, step_fn in steps.items():
+            state = train.with_tree(template, dict(jax.device_put(current), step=int(current["step"])))
+            if name == "one":
+                inputs = (batch_images, batch_labels)
+            else:
+                state = train.shard_state(state, model_config, train_config, mesh, fsdp=name == "fsdp")
+                inputs = tuple(jax.device_put(x, sharding) for x in (batch_images, batch_labels))
+            state, metrics = step_fn(state, *inputs)
+            after = distributed.host_copy(train.state_tree(state))
+            mu_in, mu_out = current["opt_state"][0].mu, after["opt_state"][0].mu
+            grads = jax.tree_util.tree_map(lambda a, b: (b - 0.9 * a.astype(np.float64)) / 0.1, mu_in, mu_out)
+            tree = {"params": after["params"], "batch_stats": after["batch_stats"], "grads": grads}
+            dump.update({f"{k + 1} {name} {key}": value for key, value in flatten(tree).items()})
+            dump[f"{k + 1} {name} loss_grad_norm"] = np.asarray(
+                [float(metrics["loss"]), float(metrics["grad_norm"])], np.float64)
+            if name == "one":
+                next_state = after
+        current = next_state
+    dump["devices"] = np.asarray(jax.device_count())
+    np.savez(spec["dump"], **dump)
 
 
 def flatten(tree) -> dict:

@@ -1,5 +1,11 @@
 """Data-parallel training: 4 devices = 1 device, 2 processes train together, checkpoints move.
 
+At the real learning rate (6e-4, 5 steps, :func:`test_each_step_on_four_devices_equals_one`):
+from the same state, one step of the one-device, the data-parallel and the FSDP train steps
+give the same loss, gradients, batch-norm statistics and parameter updates, leaf by leaf.
+The free-running runs below check the rest of the machinery (batches, validation,
+checkpoints, several processes) at the small rate explained next.
+
 Each run is a subprocess (tests/distributed_worker.py), since XLA's host device count is fixed
 when jax is imported. All runs: FreespaceNet size 32 with aux input, augmentation on, global
 batch 8, 3 steps, validation at the end; they share a persistent compilation cache.
@@ -91,6 +97,76 @@ def runs(tmp_path_factory):
     return root, cache, loaded
 
 
+# Step by step at lr 6e-4 (tests/distributed_worker.py's replay), per leaf, relative to the
+# leaf's own scale (L2): measured worst on 4 host devices, 5 steps: loss 7e-7, gradient norm
+# 5.5e-4, gradients 1.1e-2 (replicated; FSDP 1.2e-4), batch-norm statistics 3.7e-3, parameter
+# updates 2.4e-2 (replicated; FSDP 3.5e-4; Adam's sign-descent steps flip the elements whose
+# gradient is float noise). A per-device batch norm, a missing gradient all-reduce or a lost
+# shard of the batch is off by 1e-1 or more.
+STEP_TOLERANCE = {"loss": 1e-5, "grad_norm": 2e-3, "grads": 3e-2, "batch_stats": 1e-2, "params": 6e-2}
+# Biases of the batch norms that feed the residual stream: every consumer of that stream is a
+# 1x1 convolution followed by a batch norm, which removes a per-channel constant, so their
+# gradient is analytically zero and holds only float noise (|g| < 1e-6 of the largest).
+NOISE_LEAF = re.compile(r"\['project'\]\['bn'\]\['bias'\]$")
+# A running mean whose input is analytically zero-mean (a 1x1 convolution of a batch norm's
+# output) holds float noise; below this it is not compared.
+NOISE_MEAN = 1e-5
+
+
+def _l2_relative(reference: np.ndarray, other: np.ndarray) -> float:
+    reference = reference.astype(np.float64)
+    return float(np.linalg.norm(other - reference) / max(np.linalg.norm(reference), 1e-30))
+
+
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory):
+    root = tmp_path_factory.mktemp("replay")
+    _finish([_start({"out": str(root / "unused"), "dump": str(root / "replay.npz"), "mesh": True,
+                     "replay": True, "steps": 5, "lr": 6e-4}, 4, root / "xla-cache")])
+    return dict(np.load(root / "replay.npz"))
+
+
+def assert_same_steps(dump: dict, name: str, steps: int = 5) -> dict:
+    """Each step of train step ``name`` ("mesh" or "fsdp") equals the one-device step."""
+    assert int(dump["devices"]) == 4
+    keys = sorted(key.split(" ", 2)[2] for key in dump if key.startswith("1 one ['"))
+    grads = [key for key in keys if key.startswith("['grads']")]
+    largest = max(float(np.abs(dump[f"1 one {key}"]).max()) for key in grads)
+    noise = {key.split("]", 1)[1] for key in grads if np.abs(dump[f"1 one {key}"]).max() < 1e-6 * largest}
+    assert noise and all(NOISE_LEAF.search(key) for key in noise), sorted(noise)[:5]
+    worst = {}
+
+    def check(what, error, where):
+        worst[what] = max(worst.get(what, 0.0), error)
+        assert error <= STEP_TOLERANCE[what], f"step {where}: {what} differs by {error:.3g}"
+
+    for k in range(1, steps + 1):
+        (loss, norm), (other_loss, other_norm) = (dump[f"{k} {n} loss_grad_norm"] for n in ("one", name))
+        check("loss", abs(other_loss / loss - 1), k)
+        check("grad_norm", abs(other_norm / norm - 1), k)
+        for key in keys:
+            collection, leaf = key.split("]", 1)
+            reference, other = dump[f"{k} one {key}"], dump[f"{k} {name} {key}"]
+            if collection == "['batch_stats'" and np.abs(reference).max() < NOISE_MEAN:
+                continue
+            if collection != "['batch_stats'" and leaf in noise:
+                continue
+            if collection == "['params'":  # the update this step made, from the common state
+                before = dump[f"{k - 1} one {key}"]
+                reference, other = reference - before, other - before
+            check(collection.strip("['"), _l2_relative(reference, other), f"{k} {key}")
+    print(name, "worst:", {k: f"{v:.2g}" for k, v in worst.items()})
+    return worst
+
+
+def test_each_step_on_four_devices_equals_one(replayed):
+    assert_same_steps(replayed, "mesh")
+
+
+def test_each_fsdp_step_equals_one_device(replayed):
+    assert_same_steps(replayed, "fsdp")
+
+
 def _category(key: str) -> str:
     """Leaves compared on a common scale: params, each batch-norm statistic, each Adam moment."""
     if key.startswith("['batch_stats']"):
@@ -151,6 +227,31 @@ def test_two_processes_train_together(runs):
     for key in first:  # replicated results: the very same numbers in both processes
         np.testing.assert_array_equal(first[key], second[key], err_msg=key)
     assert_same_training(loaded["one"], first)
+
+
+def test_two_process_checkpoint_evaluates_on_one_device(runs, tmp_path):
+    """`fsjax eval` in a plain one-device process reads the 2-process run's checkpoint and
+    scores the validation frames as the run itself did at its last step."""
+    import cv2
+
+    from distributed_worker import validation_set
+
+    root, cache, loaded = runs
+    frames, labels = validation_set()
+    (tmp_path / "images").mkdir()
+    (tmp_path / "masks").mkdir()
+    for i, (frame, label) in enumerate(zip(frames, labels)):
+        cv2.imwrite(str(tmp_path / "images" / f"{i}.png"), frame[..., ::-1])
+        cv2.imwrite(str(tmp_path / "masks" / f"{i}.png"), label * 255)
+    env = _env(1, cache)
+    env["PYTHONPATH"] = os.pathsep.join([str(WORKER.parents[1]), env.get("PYTHONPATH", "")])
+    done = subprocess.run([sys.executable, "-m", "fsjax.cli", "eval", "--checkpoint", str(root / "two"),
+                           "--data", f"folder:{tmp_path}", "--json"], env=env, capture_output=True,
+                          text=True, timeout=TIMEOUT_S)
+    assert done.returncode == 0, done.stderr[-3000:]
+    metrics = json.loads(done.stdout.strip().splitlines()[-1])
+    assert metrics["n_images"] == 3
+    assert metrics["miou"] == pytest.approx(float(loaded["two-0"]["miou"]), abs=1e-4)
 
 
 def _resume_from_step_2(source: Path, target: Path) -> None:

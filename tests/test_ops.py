@@ -171,3 +171,43 @@ def test_conv_dispatch_picks_winograd_for_large_maps():
     conv, winograd, reference = jax.jit(ops.conv), jax.jit(ops.conv3x3_winograd), jax.jit(ops.conv_reference)
     np.testing.assert_array_equal(conv(large, kernel), winograd(large, kernel))
     np.testing.assert_array_equal(conv(small, kernel), reference(small, kernel))
+
+
+# bfloat16 gradients of each fast form (the path `--dtype bfloat16` training takes: dense and
+# 1x1 convolutions as matrix products, the shifted depthwise, the overlap-add transpose) against
+# XLA's own bfloat16 convolution: no further from the float32 gradient than lax is, within a
+# factor 2, or within two bfloat16 steps (2^-7) of the gradient's scale. Measured: the 3x3
+# im2col form's input gradient 0.0070 of scale (its 9 taps are summed in bfloat16), lax 0.0028;
+# a wrong gradient is off by order 1.
+def _bf16_cases():
+    ks = jax.random.split(jax.random.PRNGKey(14), 6)
+    dense = (jax.random.normal(ks[0], (2, 12, 12, 16)), jax.random.normal(ks[1], (3, 3, 16, 8)) / 12)
+    pointwise = (dense[0], jax.random.normal(ks[2], (1, 1, 16, 8)) / 4)
+    depthwise = (dense[0], jax.random.normal(ks[3], (3, 3, 1, 16)) / 3)
+    transpose = (jax.random.normal(ks[4], (2, 5, 5, 8)), jax.random.normal(ks[5], (8, 8, 8, 4)) / 8)
+    return {
+        "conv 3x3": (ops.conv, ops.conv_reference, dense),
+        "conv 1x1": (ops.conv, ops.conv_reference, pointwise),
+        "depthwise": (ops.depthwise_conv, ops.depthwise_conv_reference, depthwise),
+        "conv_transpose": (lambda x, k: ops.conv_transpose(x, k, 4),
+                           lambda x, k: ops.conv_transpose_reference(x, k, 4), transpose)}
+
+
+@pytest.mark.parametrize("name", ["conv 3x3", "conv 1x1", "depthwise", "conv_transpose"])
+def test_bfloat16_gradients_of_fast_forms_match_lax_bfloat16(name):
+    fast_fn, plain_fn, (x, kernel) = _bf16_cases()[name]
+    target = jax.random.normal(jax.random.PRNGKey(15), plain_fn(x, kernel).shape)
+
+    def grads(fn, dtype):
+        def loss(x, w):
+            y = fn(x.astype(dtype), w.astype(dtype)).astype(jnp.float32)
+            return jnp.sum((y - target) ** 2)
+        return jax.jit(jax.grad(loss, argnums=(0, 1)))(x, kernel)
+
+    exact = grads(plain_fn, jnp.float32)
+    fast, plain = grads(fast_fn, jnp.bfloat16), grads(plain_fn, jnp.bfloat16)
+    for which, e, f, p in zip(("input", "kernel"), exact, fast, plain):
+        scale = float(jnp.max(jnp.abs(e)))
+        fast_error = float(jnp.max(jnp.abs(f - e))) / scale
+        plain_error = float(jnp.max(jnp.abs(p - e))) / scale
+        assert fast_error <= max(2 * plain_error, 2.0 ** -7), (which, fast_error, plain_error)
