@@ -98,7 +98,10 @@ def test_torch_transcription_has_the_same_parameters(torch_peer):
     assert torch_peer.count_params(net) == model.count_params(model.abstract_variables(ModelConfig())["params"])
 
 
-@pytest.mark.parametrize("aux,pyramid", [(True, True), (False, False)])
+CONFIGS = [(True, True), (False, True), (True, False), (False, False)]
+
+
+@pytest.mark.parametrize("aux,pyramid", CONFIGS)
 def test_torch_transcription_computes_the_same_function(torch_peer, aux, pyramid):
     import torch
 
@@ -118,3 +121,30 @@ def test_torch_transcription_computes_the_same_function(torch_peer, aux, pyramid
     got = got.numpy().transpose(0, 2, 3, 1)
     assert np.abs(expected).max() > 0.1
     np.testing.assert_allclose(got, expected, atol=1e-4 * np.abs(expected).max(), rtol=1e-4)
+
+
+@pytest.mark.parametrize("aux,pyramid", CONFIGS)
+def test_torch_train_step_equals_fsjax_train_step(torch_peer, aux, pyramid):
+    """The peer behind the README's training ratio: same init, same batch -> the same loss
+    and gradient norm as fsjax's jitted train step (batch-norm in train mode, the bce loss)."""
+    import torch
+
+    from fsjax import train
+    from fsjax.config import TrainConfig
+
+    config = ModelConfig(size=32, aux=aux, pyramid=pyramid)
+    train_config = TrainConfig(batch_size=2, augment=False, learning_rate=6e-4)
+    variables = model.init_variables(config, jax.random.PRNGKey(3))
+    rng = np.random.default_rng(4)
+    images = rng.integers(0, 256, (2, 32, 32, 3)).astype(np.uint8)
+    labels = (rng.random((2, 32, 32)) < 0.5).astype(np.uint8)
+    state = train.create_train_state(config, train_config, variables)
+    net = torch_peer.load_fsjax(torch_peer.FreespaceNetTorch(config), variables).train()
+    _, metrics = train.make_train_step(config, train_config)(state, images, labels)
+    image, aux_input = train.model_inputs(jax.numpy.asarray(images, jax.numpy.float32), config)
+    loss, norm = torch_peer.train_step(
+        net, torch.optim.Adam(net.parameters(), lr=6e-4), torch_peer.to_nchw(image),
+        torch_peer.to_nchw(aux_input) if aux else None, torch.from_numpy(labels.astype(np.int64)))
+    assert float(metrics["grad_norm"]) > 1e-3
+    np.testing.assert_allclose(float(loss), float(metrics["loss"]), rtol=1e-5)
+    np.testing.assert_allclose(float(norm), float(metrics["grad_norm"]), rtol=1e-4)

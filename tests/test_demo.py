@@ -3,9 +3,16 @@
 import json
 
 import cv2
+import numpy as np
 
+from conftest import require_module
 from fsjax import pointcloud
 from fsjax.cli import main
+
+# Quality floors of `fsjax demo --quick` on its 8 held-out synthetic scenes, set from the
+# measured values (see the report / README) with a margin: a demo that stops learning fails.
+MIOU_FLOOR = 0.70
+IOU_FREE_FLOOR = 0.70
 
 
 def test_demo_quick_writes_every_output(tmp_path, capsys):
@@ -15,7 +22,8 @@ def test_demo_quick_writes_every_output(tmp_path, capsys):
     assert "mIoU" in printed and "fps" in printed and str(out / "summary.json") in printed
     summary = json.loads((out / "summary.json").read_text())
     assert summary["held_out_scenes"] == 8
-    assert 0.0 <= summary["miou"] <= 1.0
+    print("demo quick: miou", summary["miou"], "iou_free", summary["iou_free"])
+    assert summary["miou"] >= MIOU_FLOOR and summary["iou_free"] >= IOU_FREE_FLOOR, summary
     overlays = sorted((out / "navigation" / "overlays").glob("*.png"))
     assert len(overlays) == 8
     assert cv2.imread(str(overlays[0])).shape == (144, 192, 3)
@@ -24,8 +32,41 @@ def test_demo_quick_writes_every_output(tmp_path, capsys):
     pcds = sorted((out / "navigation" / "pcd").glob("*.pcd"))
     assert len(pcds) == 8
     points, intensity = pointcloud.read_pcd(pcds[0])
-    assert points.shape[1] == 3 and len(points) == len(intensity)
-    assert (out / "navigation" / "points.bag").is_dir()
+    assert points.shape[1] == 3 and len(points) == len(intensity) and len(points) > 0
+    # read back by a reader nobody here wrote: pypcd4 (PCL's format)
+    pypcd4 = require_module("pypcd4")
+    cloud = pypcd4.PointCloud.from_path(pcds[0])
+    assert list(cloud.fields)[:4] == ["x", "y", "z", "intensity"]
+    np.testing.assert_array_equal(cloud.numpy(("x", "y", "z")), points)
+    np.testing.assert_array_equal(cloud.numpy(("intensity",))[:, 0], intensity)
+    check_bag(out / "navigation", frames=8, first_cloud_points=len(points))
+
+
+def check_bag(folder, frames: int, first_cloud_points: int) -> None:
+    """The rosbag2 under ``folder`` (found by its metadata.yaml, whatever its name), read with
+    rosbags' own reader: one PointCloud2 and one LaserScan per frame, stamps rising."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    (metadata,) = folder.rglob("metadata.yaml")
+    typestore = get_typestore(Stores.ROS2_HUMBLE)
+    with Reader(metadata.parent) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        assert sorted(types.values()) == ["sensor_msgs/msg/LaserScan", "sensor_msgs/msg/PointCloud2"]
+        stamps = {topic: [] for topic in types}
+        first_cloud = None
+        for connection, timestamp, raw in reader.messages():
+            message = typestore.deserialize_cdr(raw, connection.msgtype)
+            stamp = message.header.stamp.sec * 10 ** 9 + message.header.stamp.nanosec
+            assert stamp == timestamp  # header stamp = the bag's record time
+            stamps[connection.topic].append(timestamp)
+            if connection.msgtype.endswith("PointCloud2") and first_cloud is None:
+                first_cloud = message
+    for topic, times in stamps.items():
+        assert len(times) == frames, (topic, len(times))
+        assert all(b > a for a, b in zip(times, times[1:])), topic
+    assert [f.name for f in first_cloud.fields] == ["x", "y", "z", "intensity"]
+    assert first_cloud.width * first_cloud.height == first_cloud_points
 
 
 def test_demo_refuses_an_unwritable_out(tmp_path, capsys):

@@ -1,11 +1,13 @@
 """FreespaceNet: shapes at the paper's sizes, size and FLOPs, gradients, ablation switches."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fsjax import model
+from fsjax import model, ops
 from fsjax.config import ModelConfig, from_dict, to_dict
 from fsjax.errors import FsjaxError
 
@@ -118,3 +120,52 @@ def test_config_validation_and_round_trip():
         from_dict(ModelConfig, {"colour": 1})
     with pytest.raises(FsjaxError, match="aux"):
         from_dict(ModelConfig, {"aux": "yes"})
+
+
+def _net(config: ModelConfig, fast: bool) -> model.FreespaceNet:
+    """The network with fsjax.ops' fast forms or the plain (XLA) ones: the one line that picks."""
+    return model.FreespaceNet(dataclasses.replace(config, fast_ops=fast))
+
+
+def test_fast_forms_equal_plain_network_values_and_gradients(monkeypatch):
+    """Size 64, batch 4: every fast form runs inside the network (the decoder's 3x3 conv sees
+    4 x 16 tiles, Winograd's threshold), and the fast network equals the plain one."""
+    config = ModelConfig(size=64)
+    variables = model.init_variables(config, jax.random.PRNGKey(0))
+    image = jax.random.uniform(jax.random.PRNGKey(2), (4, 64, 64, 3), minval=-1, maxval=1)
+    aux = jax.random.uniform(jax.random.PRNGKey(3), (4, 32, 32, 3), minval=-1, maxval=1)
+    target = jax.random.bernoulli(jax.random.PRNGKey(4), 0.5, (4, 64, 64)).astype(jnp.int32)
+
+    def loss_and_grads(fast):
+        def loss(params):
+            logits, _ = _net(config, fast).apply({"params": params, "batch_stats": variables["batch_stats"]},
+                                                 image, aux, train=True, mutable=["batch_stats"])
+            logp = jax.nn.log_softmax(logits)
+            return -jnp.mean(jnp.take_along_axis(logp, target[..., None], axis=-1)), logits
+        return jax.jit(jax.value_and_grad(loss, has_aux=True))(variables["params"])
+
+    calls = {}
+    for name in ("conv3x3_winograd", "_conv_transpose_overlap_add", "conv_as_matmuls",
+                 "_depthwise_stride1", "_pointwise"):
+        def counted(*args, _name=name, _fn=getattr(ops, name)):
+            calls[_name] = calls.get(_name, 0) + 1
+            return _fn(*args)
+        monkeypatch.setattr(ops, name, counted)
+    (fast_loss, fast_logits), fast_grads = loss_and_grads(True)
+    monkeypatch.undo()
+    assert set(calls) == {"conv3x3_winograd", "_conv_transpose_overlap_add", "conv_as_matmuls",
+                          "_depthwise_stride1", "_pointwise"}, calls
+    (plain_loss, plain_logits), plain_grads = loss_and_grads(False)
+    scale = float(jnp.max(jnp.abs(plain_logits)))
+    np.testing.assert_allclose(fast_logits, plain_logits, atol=1e-4 * scale)
+    assert float(fast_loss) == pytest.approx(float(plain_loss), rel=1e-5)
+    plain_flat = dict(jax.tree_util.tree_flatten_with_path(plain_grads)[0])
+    largest = max(float(np.abs(leaf).max()) for leaf in plain_flat.values())
+    for path, fast_leaf in jax.tree_util.tree_flatten_with_path(fast_grads)[0]:
+        plain_leaf = np.asarray(plain_flat[path], np.float64)
+        if np.abs(plain_leaf).max() < 1e-6 * largest:
+            # analytically zero: a batch norm's bias whose output only reaches 1x1 conv + batch norm
+            assert jax.tree_util.keystr(path).endswith("['project']['bn']['bias']"), path
+            continue
+        error = np.linalg.norm(np.asarray(fast_leaf) - plain_leaf) / max(np.linalg.norm(plain_leaf), 1e-30)
+        assert error < 1e-3, f"{jax.tree_util.keystr(path)}: gradient differs by {error:.2g} (L2, relative)"

@@ -131,3 +131,29 @@ def test_cli_train_then_eval_json(tmp_path, capsys):
                "--samples-per-epoch", "4", "--batch-size", "2", "--size", str(SIZE)])
     assert rc == 2
     assert "--resume" in capsys.readouterr().err
+
+
+# bfloat16 training (`--dtype bfloat16`) follows the float32 trajectory: 8 steps on one fixed
+# batch from the same init, the loss per step within BF16_LOSS_REL of float32's (measured: see
+# the report), and it falls as float32's does.
+BF16_LOSS_REL = 0.05
+BF16_STEPS = 8
+
+
+def test_bfloat16_training_follows_the_float32_trajectory():
+    images, labels = tiny_dataset(n=8)
+    train_config = TrainConfig(batch_size=8, augment=False, learning_rate=6e-4)
+    losses = {}
+    for dtype in ("float32", "bfloat16"):
+        config = ModelConfig(size=SIZE, dtype=dtype)
+        state = train.create_train_state(config, train_config)  # same seed: same init
+        step = train.make_train_step(config, train_config)
+        losses[dtype] = []
+        for _ in range(BF16_STEPS):
+            state, metrics = step(state, images, labels)
+            losses[dtype].append(float(metrics["loss"]))
+    f32, bf16 = np.asarray(losses["float32"]), np.asarray(losses["bfloat16"])
+    print("float32", np.round(f32, 4), "bfloat16", np.round(bf16, 4))
+    assert np.all(np.isfinite(bf16))
+    np.testing.assert_allclose(bf16, f32, rtol=BF16_LOSS_REL)
+    assert bf16[-1] < 0.7 * bf16[0] and f32[-1] < 0.7 * f32[0]

@@ -226,15 +226,18 @@ def _train_make(config: ModelConfig, variables, batch: int):
     image, aux = random_inputs(config, batch)
     image, aux = to_nchw(image), (to_nchw(aux) if aux is not None else None)
     labels = torch.randint(0, 2, (batch, config.size, config.size))
+    return lambda: train_step(net, optimizer, image, aux, labels)
 
-    def run():
-        optimizer.zero_grad(set_to_none=True)
-        loss = segmentation_loss(net(image, aux), labels)
-        loss.backward()
-        optimizer.step()
-        return loss.detach()
 
-    return run
+def train_step(net: FreespaceNetTorch, optimizer, image, aux, labels) -> tuple[torch.Tensor, torch.Tensor]:
+    """One eager training step, as fsjax's: the loss and the gradient's global norm (both
+    before the update; fsjax's step reports the same two), then the optimizer's update."""
+    optimizer.zero_grad(set_to_none=True)
+    loss = segmentation_loss(net(image, aux), labels)
+    loss.backward()
+    norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(p.grad) for p in net.parameters()]))
+    optimizer.step()
+    return loss.detach(), norm
 
 
 def peers(threads: int):
