@@ -40,6 +40,11 @@ def test_paper_size_and_flops():
     flops = model.count_flops(config)
     assert abs(params - 8.26e6) / 8.26e6 < 0.01, params
     assert abs(flops - 8.8e9) / 8.8e9 < 0.02, flops
+    # the figures README.md's table prints, to its printed precision
+    assert params == 8_258_116
+    assert round(flops / 1e9, 2) == 8.76 and round(flops / 2e9, 2) == 4.38
+    assert round(model.count_flops(ModelConfig(size=512)) / 1e9, 2) == 45.79
+    assert round(model.count_flops(ModelConfig(size=768)) / 1e9, 2) == 103.02
     # FLOPs grow with the pixel count; parameters do not change with the input size
     assert model.count_flops(ModelConfig(size=448)) == pytest.approx(4 * flops, rel=0.01)
     assert model.count_params(model.abstract_variables(ModelConfig(size=512))["params"]) == params

@@ -77,6 +77,9 @@ def _tflite_logits(path: Path, image: np.ndarray) -> np.ndarray:
     return (values - t_zero) * t_scale if t_scale else values
 
 
+README_CORRELATION = {QUANT: 0.9985, PTQ: 0.9960}
+
+
 @pytest.mark.parametrize("filename", [QUANT, PTQ])
 def test_classifier_with_imported_weights_matches_tflite(assets_dir, filename):
     path = assets_dir / filename
@@ -100,7 +103,8 @@ def test_classifier_with_imported_weights_matches_tflite(assets_dir, filename):
     assert int(np.argmax(reference)) == EGYPTIAN_CAT  # the reference itself sees the cat
     assert int(np.argmax(logits)) == EGYPTIAN_CAT
     assert labels[int(np.argmax(logits))] == "Egyptian cat"
-    assert np.corrcoef(logits, reference)[0, 1] > 0.99
+    # README.md prints these correlations (4 decimals)
+    assert round(float(np.corrcoef(logits, reference)[0, 1]), 4) == README_CORRELATION[filename]
 
 
 def test_load_tflite_weights_follows_the_architecture(assets_dir):
