@@ -107,9 +107,10 @@ def replay(spec, model_config, train_config, images, labels, mesh) -> None:
     current = distributed.host_copy(train.state_tree(template))
     batches = random_batches(images, labels, BATCH, train_config.seed)
     sharding = distributed.batch_sharding(mesh)
-    dump = {f"0 one {key}": value for key, value in flatten({"params": current["params"]}).items()}
+    dump = {}
     for k in range(spec.get("steps", STEPS)):
         batch_images, batch_labels = next(batches)
+        results = {}
         for name, step_fn in steps.items():
             state = train.with_tree(template, dict(jax.device_put(current), step=int(current["step"])))
             if name == "one":
@@ -119,17 +120,41 @@ def replay(spec, model_config, train_config, images, labels, mesh) -> None:
                 inputs = tuple(jax.device_put(x, sharding) for x in (batch_images, batch_labels))
             state, metrics = step_fn(state, *inputs)
             after = distributed.host_copy(train.state_tree(state))
-            mu_in, mu_out = current["opt_state"][0].mu, after["opt_state"][0].mu
-            grads = jax.tree_util.tree_map(lambda a, b: (b - 0.9 * a.astype(np.float64)) / 0.1, mu_in, mu_out)
-            tree = {"params": after["params"], "batch_stats": after["batch_stats"], "grads": grads}
-            dump.update({f"{k + 1} {name} {key}": value for key, value in flatten(tree).items()})
             dump[f"{k + 1} {name} loss_grad_norm"] = np.asarray(
                 [float(metrics["loss"]), float(metrics["grad_norm"])], np.float64)
-            if name == "one":
-                next_state = after
-        current = next_state
+            results[name] = step_tree(current, after)
+        before = flatten({"params": current["params"]})
+        for name in ("mesh", "fsdp"):
+            dump.update({f"{k + 1} {name} {key}": value
+                         for key, value in leaf_errors(before, results["one"], results[name]).items()})
+        current = results["one"]["state"]
     dump["devices"] = np.asarray(jax.device_count())
     np.savez(spec["dump"], **dump)
+
+
+def step_tree(before: dict, after: dict) -> dict:
+    """Flat params, batch stats and the step's gradient (from Adam's ``mu``, whose value before
+    the step is common), plus the state itself to go on from."""
+    import jax
+    mu_in, mu_out = before["opt_state"][0].mu, after["opt_state"][0].mu
+    grads = jax.tree_util.tree_map(lambda a, b: (b - 0.9 * a.astype(np.float64)) / 0.1, mu_in, mu_out)
+    flat = flatten({"params": after["params"], "batch_stats": after["batch_stats"], "grads": grads})
+    return dict(flat, state=after)
+
+
+def leaf_errors(before: dict, one: dict, other: dict) -> dict:
+    """Per leaf: [L2 norm of the one-device value, L2 norm of the difference, largest |value|];
+    for parameters, of the update the step made from the common state ``before``."""
+    errors = {}
+    for key, reference in one.items():
+        if key == "state":
+            continue
+        reference, value = reference.astype(np.float64), other[key]
+        if key.startswith("['params']"):
+            reference, value = reference - before[key], value - before[key]
+        errors[key] = np.asarray([np.linalg.norm(reference), np.linalg.norm(value - reference),
+                                  np.abs(reference).max(initial=0)])
+    return errors
 
 
 def flatten(tree) -> dict:

@@ -113,11 +113,6 @@ NOISE_LEAF = re.compile(r"\['project'\]\['bn'\]\['bias'\]$")
 NOISE_MEAN = 1e-5
 
 
-def _l2_relative(reference: np.ndarray, other: np.ndarray) -> float:
-    reference = reference.astype(np.float64)
-    return float(np.linalg.norm(other - reference) / max(np.linalg.norm(reference), 1e-30))
-
-
 @pytest.fixture(scope="module")
 def replayed(tmp_path_factory):
     root = tmp_path_factory.mktemp("replay")
@@ -127,12 +122,16 @@ def replayed(tmp_path_factory):
 
 
 def assert_same_steps(dump: dict, name: str, steps: int = 5) -> dict:
-    """Each step of train step ``name`` ("mesh" or "fsdp") equals the one-device step."""
+    """Each step of train step ``name`` ("mesh" or "fsdp") equals the one-device step.
+
+    ``dump`` holds, per step and leaf, [|one-device value|, |difference|, max |value|] (L2
+    norms; parameters: the step's update), from distributed_worker.leaf_errors."""
     assert int(dump["devices"]) == 4
-    keys = sorted(key.split(" ", 2)[2] for key in dump if key.startswith("1 one ['"))
-    grads = [key for key in keys if key.startswith("['grads']")]
-    largest = max(float(np.abs(dump[f"1 one {key}"]).max()) for key in grads)
-    noise = {key.split("]", 1)[1] for key in grads if np.abs(dump[f"1 one {key}"]).max() < 1e-6 * largest}
+    keys = sorted(key.split(" ", 2)[2] for key in dump if key.startswith(f"1 {name} ['"))
+    largest = max(dump[f"{k} {name} {key}"][2] for k in range(1, steps + 1) for key in keys
+                  if key.startswith("['grads']"))
+    noise = {key.split("]", 1)[1] for key in keys if key.startswith("['grads']")
+             and max(dump[f"{k} {name} {key}"][2] for k in range(1, steps + 1)) < 1e-6 * largest}
     assert noise and all(NOISE_LEAF.search(key) for key in noise), sorted(noise)[:5]
     worst = {}
 
@@ -146,15 +145,12 @@ def assert_same_steps(dump: dict, name: str, steps: int = 5) -> dict:
         check("grad_norm", abs(other_norm / norm - 1), k)
         for key in keys:
             collection, leaf = key.split("]", 1)
-            reference, other = dump[f"{k} one {key}"], dump[f"{k} {name} {key}"]
-            if collection == "['batch_stats'" and np.abs(reference).max() < NOISE_MEAN:
+            size, difference, largest_element = dump[f"{k} {name} {key}"]
+            if collection == "['batch_stats'" and largest_element < NOISE_MEAN:
                 continue
             if collection != "['batch_stats'" and leaf in noise:
                 continue
-            if collection == "['params'":  # the update this step made, from the common state
-                before = dump[f"{k - 1} one {key}"]
-                reference, other = reference - before, other - before
-            check(collection.strip("['"), _l2_relative(reference, other), f"{k} {key}")
+            check(collection.strip("['"), difference / max(size, 1e-30), f"{k} {key}")
     print(name, "worst:", {k: f"{v:.2g}" for k, v in worst.items()})
     return worst
 
