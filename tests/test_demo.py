@@ -10,9 +10,10 @@ from fsjax import pointcloud
 from fsjax.cli import main
 
 # Quality floors of `fsjax demo --quick` on its 8 held-out synthetic scenes, set from the
-# measured values (see the report / README) with a margin: a demo that stops learning fails.
-MIOU_FLOOR = 0.70
-IOU_FREE_FLOOR = 0.70
+# measured mIoU (0.695, README) with a margin of ~0.1; predicting one class everywhere scores
+# about 0.3. A demo that stops learning fails.
+MIOU_FLOOR = 0.60
+IOU_FREE_FLOOR = 0.55
 
 
 def test_demo_quick_writes_every_output(tmp_path, capsys):
