@@ -39,36 +39,38 @@ def stage_functions(config: ModelConfig, variables) -> list[tuple[str, callable]
     def sub(name):
         return {"params": params[name], **({"batch_stats": stats[name]} if name in stats else {})}
 
+    kernels = fsmodel.select_kernels()
+
     def backbone(s):
-        features = fsmodel.MobileNetV2Features(fsmodel.FEATURE_BLOCKS, config)
+        features = fsmodel.MobileNetV2Features(fsmodel.FEATURE_BLOCKS, config, kernels)
         return {**s, "x": features.apply(sub("backbone"), s["image"])}
 
     def head(s):
         x = s["x"]
         for name in ("head_block_0", "head_block_1"):
-            x = fsmodel.InvertedResidual(6, 160, 1, config).apply(sub(name), x)
-        return {**s, "x": fsmodel.ConvBN(256, 1, config=config).apply(sub("head_conv"), x)}
+            x = fsmodel.InvertedResidual(6, 160, 1, config, kernels).apply(sub(name), x)
+        return {**s, "x": fsmodel.ConvBN(256, 1, config=config, kernels=kernels).apply(sub("head_conv"), x)}
 
     def pyramid(s):
-        return {**s, "x": fsmodel.AtrousPyramid(fast=config.fast_ops, dtype=dtype).apply(sub("pyramid"), s["x"])}
+        return {**s, "x": fsmodel.AtrousPyramid(kernels=kernels, dtype=dtype).apply(sub("pyramid"), s["x"])}
 
     def upsample(s):
-        return {**s, "x": fsmodel.Upsample4(256, config.fast_ops, dtype).apply(sub("upsample_features"), s["x"])}
+        return {**s, "x": fsmodel.Upsample4(256, kernels, dtype).apply(sub("upsample_features"), s["x"])}
 
     def aux(s):
-        a = nn.relu(fsmodel.Conv(128, 3, 2, fast=config.fast_ops, dtype=dtype).apply(sub("aux_conv"), s["aux"]))
-        return {**s, "a": nn.relu(fsmodel.Conv(128, 1, fast=config.fast_ops, dtype=dtype).apply(sub("aux_project"), a))}
+        a = nn.relu(fsmodel.Conv(128, 3, 2, kernels=kernels, dtype=dtype).apply(sub("aux_conv"), s["aux"]))
+        return {**s, "a": nn.relu(fsmodel.Conv(128, 1, kernels=kernels, dtype=dtype).apply(sub("aux_project"), a))}
 
     def concat(s):
         return {"x": jnp.concatenate([s["x"], s["a"].astype(s["x"].dtype)], axis=-1)}
 
     def decoder(s):
-        conv = fsmodel.Conv(256, 3, fast=config.fast_ops, dtype=dtype)
+        conv = fsmodel.Conv(256, 3, kernels=kernels, dtype=dtype)
         return {"x": nn.relu(conv.apply(sub("decoder_conv"), s["x"]))}
 
     def tail(s):
-        x = fsmodel.Conv(2, 1, fast=config.fast_ops, dtype=dtype).apply(sub("classifier"), s["x"])
-        return {"x": fsmodel.Upsample4(2, config.fast_ops, dtype).apply(sub("upsample_logits"), x).astype(jnp.float32)}
+        x = fsmodel.Conv(2, 1, kernels=kernels, dtype=dtype).apply(sub("classifier"), s["x"])
+        return {"x": fsmodel.Upsample4(2, kernels, dtype).apply(sub("upsample_logits"), x).astype(jnp.float32)}
 
     stages = [("backbone", backbone), ("head", head)]
     if config.pyramid:
