@@ -264,91 +264,6 @@ def _infer_batches(stream, batch_size: int):
         yield batch
 
 
-class _InferWriters:
-    """Everything ``fsjax infer`` writes, per frame: overlays, PCD files, bag, bird's-eye plot."""
-
-    def __init__(self, args, kind: str, out: Path, camera, model_size: int):
-        import math
-
-        from fsjax import pointcloud, visualize
-
-        self.out, self.camera, self.size = out, camera, model_size
-        self.blur_scale = args.blur_scale
-        self.as_video = kind in ("video", "camera")
-        self.video = None
-        if not self.as_video:
-            (out / "overlays").mkdir(exist_ok=True)
-        self.pcd = out / "pcd" if args.pcd else None
-        if self.pcd:
-            self.pcd.mkdir(exist_ok=True)
-        self.bag = None
-        if args.bag:
-            self.bag = pointcloud.BagWriter(out / "points.bag", frame_id=camera.frame_id)
-            self.bag.__enter__()
-        # LaserScan rays: the polar rays' half-plane, [-pi/2, pi/2] about x forward.
-        self.scan = (-math.pi / 2, math.pi / 2, args.points)
-        self.birdseye = visualize.BirdsEye.for_camera(camera, model_size)
-        self.counts = {"frames": 0, "points": 0}
-
-    def _overlay(self, frame, result, index):
-        from fsjax import visualize
-
-        image = visualize.overlay(frame.image, result.free[index], result.uv[index],
-                                  result.border_valid[index], result.hit[index], size=self.size)
-        if not self.as_video:
-            visualize.write_png(self.out / "overlays" / f"{frame.name}.png", image)
-            return
-        import cv2
-
-        if self.video is None:
-            path = self.out / "overlay.mp4"
-            self.video = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10.0,
-                                         (image.shape[1], image.shape[0]))
-            if not self.video.isOpened():
-                raise FsjaxError(f"{path}: cannot write video (OpenCV has no mp4v encoder)")
-        self.video.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-
-    def write(self, frames, result, ranges) -> None:
-        """One batch: ``frames`` (list of Frame), ``result`` a numpy PipelineOutput (B, ...),
-        ``ranges`` (B, n) LaserScan ranges or None."""
-        from fsjax import pointcloud
-
-        for i, frame in enumerate(frames):
-            points, valid = result.points[i], result.point_valid[i]
-            self._overlay(frame, result, i)
-            self.birdseye.add(points, valid)
-            if self.pcd:
-                pointcloud.write_pcd(self.pcd / f"{frame.name}.pcd", points, result.intensity[i],
-                                     valid)
-            if self.bag:
-                self.bag.write_cloud(points, result.intensity[i], valid, frame.stamp_ns)
-                if ranges is not None:
-                    lo, hi, n = self.scan
-                    self.bag.write_scan(ranges[i], lo, hi, pointcloud.scan_increment(lo, hi, n),
-                                        frame.stamp_ns, 0.0, self.camera.max_range_m,
-                                        float(result.blur[i]) * self.blur_scale)
-            self.counts["frames"] += 1
-            self.counts["points"] += int(valid.sum())
-
-    def close(self) -> None:
-        from fsjax import visualize
-
-        if self.video is not None:
-            self.video.release()
-        if self.bag is not None:
-            self.bag.__exit__(None, None, None)
-        visualize.write_png(self.out / "birdseye.png", self.birdseye.image())
-
-    def where(self) -> str:
-        parts = [f"overlays -> {self.out / ('overlay.mp4' if self.as_video else 'overlays')}",
-                 f"bird's-eye -> {self.out / 'birdseye.png'}"]
-        if self.pcd:
-            parts.append(f"pcd -> {self.pcd}")
-        if self.bag:
-            parts.append(f"bag -> {self.out / 'points.bag'}")
-        return ", ".join(parts)
-
-
 def cmd_infer(args) -> int:
     """Run a checkpoint on images, a folder, a video or a camera; write overlays, a bird's-eye
     plot, PCD files and/or a rosbag2; print frames per second of the jitted pipeline."""
@@ -358,7 +273,9 @@ def cmd_infer(args) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from fsjax import checkpoint, frames as frames_lib, pipeline, pointcloud
+    from fsjax import checkpoint, frames as frames_lib, pipeline
+    from fsjax.outputs import InferWriters
+    from fsjax.ros.messages import points_to_scan
 
     model_config, variables, _ = checkpoint.load_for_inference(Path(args.checkpoint))
     kind, stream = frames_lib.open_frames(args.input, max_side=args.max_side,
@@ -371,8 +288,7 @@ def cmd_infer(args) -> int:
     undistort = pipeline.undistorter_for(camera)  # frames are undistorted here, on the host
     out = Path(args.out)
     _check_writable(out)
-    if args.bag and (out / "points.bag").exists():
-        raise FsjaxError(f"{out / 'points.bag'}: already exists; choose another --out or remove it")
+    InferWriters.check_new(out, args.bag)
     run = pipeline.freeze(pipeline.make_pipeline(model_config, camera, args.border, args.points,
                                                  args.blur_scale), variables)
     total = args.max_frames  # video, camera: length unknown
@@ -380,11 +296,12 @@ def cmd_infer(args) -> int:
         count = 1 if kind == "image" else len(frames_lib.image_files(args.input))
         total = count if args.max_frames is None else min(count, args.max_frames)
 
-    writers = _InferWriters(args, kind, out, camera, model_config.size)
+    writers = InferWriters(out, kind, camera, model_config.size, pcd=args.pcd, bag=args.bag,
+                           grid=args.grid, n_points=args.points, blur_scale=args.blur_scale)
     scan = None
     if args.border == "polar" and args.bag:  # polar rays mimic a LIDAR: also a LaserScan
         lo, hi, n = writers.scan
-        scan = jax.jit(jax.vmap(lambda p, v: pointcloud.points_to_scan(p, v, lo, hi, n)))
+        scan = jax.jit(jax.vmap(lambda p, v: points_to_scan(p, v, lo, hi, n)))
     bar = None
     try:
         started = time.perf_counter()
@@ -612,7 +529,7 @@ def cmd_demo(args) -> int:
                "held_out_scenes": metrics["n_images"], "miou": metrics["miou"],
                "iou_free": metrics["iou_free"], "pretrained": str(pretrained) if pretrained else None,
                "checkpoint": str(run_dir), "overlays": str(navigation / "overlays"),
-               "pcd": str(navigation / "pcd"), "bag": str(navigation / "points.bag"),
+               "pcd": str(navigation / "pcd"), "bag": str(navigation / "points_bag"),
                "birdseye": str(navigation / "birdseye.png"), "inputs": str(out / "inputs.png"),
                "scenes": str(frames_dir)}
     checkpoint_json = out / "summary.json"
@@ -730,7 +647,7 @@ def build_parser() -> argparse.ArgumentParser:
     inf.add_argument("--input", required=True,
                      help="an image, a folder of images, a video file, or a camera index (0)")
     inf.add_argument("--out", required=True,
-                     help="output folder: overlays/ (or overlay.mp4), birdseye.png, pcd/, points.bag")
+                     help="output folder: overlays/ (or overlay.mp4), birdseye.png, pcd/, points_bag/, grid.*")
     inf.add_argument("--camera", metavar="CALIB.yaml",
                      help="ROS/OpenCV camera_info YAML, optionally with a 'mounting:' mapping "
                           "(default: CameraConfig.default_for the frame size)")
@@ -743,8 +660,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="border extraction method (default polar, the paper's choice)")
     inf.add_argument("--points", type=_positive, default=64, help="border points per frame (default 64)")
     inf.add_argument("--pcd", action="store_true", help="write pcd/<frame>.pcd per frame")
-    inf.add_argument("--bag", action="store_true",
-                     help="write points.bag (rosbag2: PointCloud2 per frame, LaserScan for polar)")
+    inf.add_argument("--bag", action="store_true", help="write points_bag/ (rosbag2: PointCloud2 "
+                     "per frame, LaserScan for polar, OccupancyGrid with --grid)")
+    inf.add_argument("--grid", action="store_true", help="write the fused occupancy grid: "
+                     "grid.png, grid.npy, grid.yaml (ROS map_server)")
     inf.add_argument("--batch-size", type=_positive, default=8, help="frames per batch (default 8)")
     inf.add_argument("--max-frames", type=_positive, help="stop after N frames (a camera runs until Ctrl-C)")
     inf.add_argument("--max-side", type=_positive, default=2048,
@@ -791,6 +710,10 @@ def build_parser() -> argparse.ArgumentParser:
     en.add_argument("--batch-size", type=_positive, default=8, help="scenes rendered at once (default 8)")
     en.add_argument("--json", action="store_true", help="print one JSON object")
     en.set_defaults(run=cmd_eval_nav)
+    from fsjax import ros
+    r2 = commands.add_parser("ros2", help="run as a live ROS 2 node: camera in, points/scan/grid out")
+    ros.add_arguments(r2)
+    r2.set_defaults(run=ros.run)
     dm = commands.add_parser("demo", help="the whole system on synthetic scenes, no download")
     dm.add_argument("--out", default="fsjax-demo", help="output folder (default fsjax-demo)")
     dm.add_argument("--quick", action="store_true", help="a smaller run, under 2 minutes on 2 CPU cores")

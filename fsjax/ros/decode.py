@@ -1,0 +1,127 @@
+"""Incoming ROS messages -> what the pipeline takes: ``sensor_msgs/Image`` -> an RGB frame,
+``sensor_msgs/CameraInfo`` -> a :class:`~fsjax.config.CameraConfig`.
+
+Both read only the message's fields (an rclpy message, a rosbags one or any object with the
+same attributes) and raise :class:`~fsjax.errors.FsjaxError` with one line naming the field
+and the problem for anything they cannot use, so a node can log it and go on.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from fsjax.config import DISTORTION_COEFFICIENTS, CameraConfig
+from fsjax.errors import FsjaxError
+
+# encoding -> (channels, bytes per channel, channel order to RGB, or None for grey)
+ENCODINGS = {
+    "rgb8": (3, 1, (0, 1, 2)), "bgr8": (3, 1, (2, 1, 0)),
+    "rgba8": (4, 1, (0, 1, 2)), "bgra8": (4, 1, (2, 1, 0)),
+    "mono8": (1, 1, None), "8UC1": (1, 1, None),
+    "mono16": (1, 2, None), "16UC1": (1, 2, None),
+}
+
+
+def _size(msg, where: str) -> tuple[int, int]:
+    height, width = int(msg.height), int(msg.width)
+    if height < 1 or width < 1:
+        raise FsjaxError(f"{where}: width x height must be positive, got {width}x{height}")
+    return height, width
+
+
+def image_to_rgb(msg: Any) -> np.ndarray:
+    """A ``sensor_msgs/Image`` as an ``(H, W, 3) uint8`` RGB frame.
+
+    Encodings: rgb8, bgr8, rgba8, bgra8 (alpha dropped), mono8 / 8UC1 (grey to three channels),
+    mono16 / 16UC1 (scaled to 8 bits: value * 255 / 65535, either byte order). Rows may be
+    padded (``step`` > width * pixel bytes).
+    """
+    encoding = str(msg.encoding)
+    if encoding not in ENCODINGS:
+        raise FsjaxError(f"image: encoding {encoding!r} is not supported (use one of "
+                         f"{', '.join(ENCODINGS)})")
+    channels, depth, order = ENCODINGS[encoding]
+    height, width = _size(msg, "image")
+    step, row_bytes = int(msg.step), width * channels * depth
+    if step < row_bytes:
+        raise FsjaxError(f"image: step {step} is less than width x pixel bytes ({row_bytes}) "
+                         f"for {encoding}")
+    data = np.frombuffer(msg.data, np.uint8)
+    if data.size < step * height:
+        raise FsjaxError(f"image: data has {data.size} bytes, fewer than step x height "
+                         f"({step} x {height} = {step * height})")
+    rows = data[:step * height].reshape(height, step)[:, :row_bytes]
+    if depth == 2:
+        dtype = ">u2" if msg.is_bigendian else "<u2"
+        wide = np.ascontiguousarray(rows).view(dtype).reshape(height, width)
+        grey = np.round(wide.astype(np.float32) * (255.0 / 65535.0)).astype(np.uint8)
+        return np.repeat(grey[..., None], 3, axis=2)
+    pixels = rows.reshape(height, width, channels)
+    if order is None:
+        return np.repeat(pixels, 3, axis=2)
+    return np.ascontiguousarray(pixels[..., list(order)])
+
+
+_MODEL_NAMES = {"plumb_bob": "plumb_bob", "rational_polynomial": "rational_polynomial",
+                "equidistant": "equidistant", "fisheye": "equidistant"}
+
+
+def camera_from_info(msg: Any, **mounting: Any) -> CameraConfig:
+    """A ``sensor_msgs/CameraInfo`` (K, D, distortion_model, width, height) as a camera with
+    the given mounting (height_m, pitch_deg, ... as in CameraConfig).
+
+    Raises FsjaxError for a non-positive focal length or principal point outside the image
+    (zeros in K: an uncalibrated driver), a skewed K, an unknown distortion model, or a zero
+    width / height.
+    """
+    height, width = _size(msg, "camera_info")
+    k = [float(v) for v in msg.k]
+    if len(k) != 9 or not all(np.isfinite(k)):
+        raise FsjaxError(f"camera_info: K must be 9 finite numbers, got {k}")
+    if k[0] <= 0 or k[4] <= 0:
+        raise FsjaxError(f"camera_info: K has fx = {k[0]:g}, fy = {k[4]:g}; the focal lengths "
+                         f"must be positive (is the camera calibrated?)")
+    if not (0 < k[2] < width and 0 < k[5] < height):
+        raise FsjaxError(f"camera_info: K's principal point ({k[2]:g}, {k[5]:g}) is outside "
+                         f"the {width}x{height} image")
+    if k[1] != 0 or k[3] != 0 or k[6:] != [0.0, 0.0, 1.0]:
+        raise FsjaxError(f"camera_info: K must be [fx 0 cx; 0 fy cy; 0 0 1] (no skew), got {k}")
+    d = [float(v) for v in msg.d]
+    name = str(msg.distortion_model)
+    if not any(d):
+        model, d = "none", []
+    elif name in _MODEL_NAMES:
+        model = _MODEL_NAMES[name]
+    else:
+        raise FsjaxError(f"camera_info: distortion_model {name!r} is not supported (use "
+                         f"plumb_bob, rational_polynomial or equidistant)")
+    used = DISTORTION_COEFFICIENTS[model]
+    if any(c != 0 for c in d[used:]):
+        raise FsjaxError(f"camera_info: D has {len(d)} numbers but {name} uses {used}")
+    return CameraConfig(width=width, height=height, fx=k[0], fy=k[4], cx=k[2], cy=k[5],
+                        distortion_model=model, distortion=tuple(d[:used]), **mounting)
+
+
+def camera_for_frame(camera: CameraConfig, width: int, height: int) -> CameraConfig:
+    """``camera`` for ``width x height`` frames: itself, or rescaled when only the resolution
+    differs (same aspect ratio within 1 %); FsjaxError for another aspect ratio."""
+    if (camera.width, camera.height) == (width, height):
+        return camera
+    if abs(camera.width * height - camera.height * width) > 0.01 * camera.height * width:
+        raise FsjaxError(f"image: frame is {width}x{height} but the calibration is for "
+                         f"{camera.width}x{camera.height} (another aspect ratio)")
+    return camera.scaled_to(width, height)
+
+
+def stamp_ns(header: Any) -> int:
+    """A header's stamp as integer nanoseconds."""
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def yaw_of(quaternion: Any) -> float:
+    """Rotation about z of a ``geometry_msgs/Quaternion`` (x, y, z, w), radians."""
+    x, y, z, w = (float(quaternion.x), float(quaternion.y), float(quaternion.z),
+                  float(quaternion.w))
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
