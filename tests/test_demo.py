@@ -25,7 +25,7 @@ def test_demo_quick_writes_every_output(tmp_path, capsys):
     assert len(pcds) == 8
     points, intensity = pointcloud.read_pcd(pcds[0])
     assert points.shape[1] == 3 and len(points) == len(intensity)
-    assert (out / "navigation" / "points.bag").is_dir()
+    assert (out / "navigation" / "points_bag").is_dir()
 
 
 def test_demo_refuses_an_unwritable_out(tmp_path, capsys):

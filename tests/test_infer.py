@@ -5,6 +5,8 @@ import shutil
 import cv2
 import numpy as np
 import pytest
+import yaml
+from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
@@ -51,7 +53,7 @@ def test_infer_on_camvid_frames(tmp_path, camvid_dir, checkpoint_dir, capsys):
         shutil.copy(path, frames_dir)
     out = tmp_path / "out"
     code = main(["infer", "--checkpoint", str(checkpoint_dir), "--input", str(frames_dir),
-                 "--out", str(out), "--points", str(POINTS), "--batch-size", "2", "--pcd", "--bag"])
+                 "--out", str(out), "--points", str(POINTS), "--batch-size", "2", "--pcd", "--bag", "--grid"])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "3 frames" in captured.out and " fps " in captured.out
@@ -73,10 +75,15 @@ def test_infer_on_camvid_frames(tmp_path, camvid_dir, checkpoint_dir, capsys):
         counts.append(len(points))
     assert cv2.imread(str(out / "birdseye.png")).shape == (480, 480, 3)
 
-    messages = read_bag(out / "points.bag")
+    # rosbag2 bag directory named without the ROS 1 ".bag" suffix: both readers open it.
+    messages = read_bag(out / "points_bag")
+    with AnyReader([out / "points_bag"], default_typestore=TYPESTORE) as reader:
+        assert [(c.topic, t) for c, t, _ in reader.messages()] == [(m[0], m[2]) for m in messages]
     clouds = [m for m in messages if m[1] == "sensor_msgs/msg/PointCloud2"]
     scans = [m for m in messages if m[1] == "sensor_msgs/msg/LaserScan"]
-    assert len(clouds) == 3 and len(scans) == 3 and len(messages) == 6
+    grids = [m for m in messages if m[1] == "nav_msgs/msg/OccupancyGrid"]
+    assert len(clouds) == 3 and len(scans) == 3 and len(grids) == 3 and len(messages) == 9
+    assert {m[0] for m in grids} == {"/fsjax/grid"}
     assert [m[2] for m in clouds] == [0, 100_000_000, 200_000_000]
     assert [m[3].width for m in clouds] == counts
     assert all(m[3].header.frame_id == "base_link" for m in clouds + scans)
@@ -84,6 +91,18 @@ def test_infer_on_camvid_frames(tmp_path, camvid_dir, checkpoint_dir, capsys):
         assert len(scan.ranges) == POINTS
         finite = np.isfinite(scan.ranges)
         assert finite.any() and np.all(scan.ranges[finite] <= scan.range_max)
+
+    # The fused grid: the last OccupancyGrid in the bag is the grid written to grid.{png,npy,yaml}.
+    meta = yaml.safe_load((out / "grid.yaml").read_text())
+    logodds = np.load(out / "grid.npy")
+    assert meta["image"] == "grid.png" and meta["mode"] == "trinary"
+    assert cv2.imread(str(out / "grid.png"), cv2.IMREAD_UNCHANGED).shape == logodds.shape
+    last = grids[-1][3]
+    assert (last.info.height, last.info.width) == logodds.shape
+    assert last.info.resolution == pytest.approx(meta["resolution"])
+    cells = np.asarray(last.data).reshape(logodds.shape)
+    np.testing.assert_array_equal(cells == -1, logodds == 0)
+    assert (cells > 50).any() and ((cells >= 0) & (cells < 50)).any()  # occupied and free
 
 
 def test_infer_on_a_video_with_a_calibration_of_another_resolution(tmp_path, checkpoint_dir,

@@ -17,6 +17,7 @@ import signal
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -130,8 +131,9 @@ class Stats:
         self._since = now
         if len(latency):
             p50, p95 = np.percentile(latency, [50, 95]) * 1e3
-            timing = (f"latency p50 {p50:.1f} ms p95 {p95:.1f} ms (pipeline p50 "
-                      f"{np.median(pipeline_s) * 1e3:.1f} ms)")
+            own50, own95 = np.percentile(pipeline_s, [50, 95]) * 1e3
+            timing = (f"latency p50 {p50:.1f} ms p95 {p95:.1f} ms (pipeline p50 {own50:.1f} ms "
+                      f"p95 {own95:.1f} ms)")
         else:
             timing = "no frames"
         return (f"{fps:.1f} fps, {timing}; totals: {self.received} received, "
@@ -302,7 +304,7 @@ def _base_camera(args) -> CameraConfig:
 
 def main(args) -> int:
     """Run the node until Ctrl-C / SIGTERM (see :func:`fsjax.ros.run`)."""
-    model_config, variables, _ = checkpoint.load_for_inference(args.checkpoint)
+    model_config, variables, _ = checkpoint.load_for_inference(Path(args.checkpoint))
     base_camera = _base_camera(args)
     rclpy.init(args=["fsjax", "--ros-args", *args.ros_args] if args.ros_args else None)
     # SIGTERM (systemd, ros2 launch, docker stop) ends the node like Ctrl-C.

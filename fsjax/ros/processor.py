@@ -79,10 +79,13 @@ class FrameProcessor:
         if self.compiled is not None and self.compiled.camera == camera:
             return self.compiled
         size = self.model_config.size
-        run = pipeline.freeze(pipeline.make_pipeline(
-            self.model_config, camera, self.method, self.n_points, self.blur_scale), self.variables)
-        compiled_run = run.lower(jax.ShapeDtypeStruct((1, camera.height, camera.width, 3),
-                                                      np.uint8)).compile()
+        # The weights stay an argument (not frozen in as fsjax infer does): XLA then does not
+        # constant-fold them, which made compiling several times slower for the same output.
+        run = pipeline.make_pipeline(self.model_config, camera, self.method, self.n_points,
+                                     self.blur_scale)
+        compiled = run.lower(self.variables, jax.ShapeDtypeStruct(
+            (1, camera.height, camera.width, 3), np.uint8)).compile()
+        compiled_run = lambda frames: compiled(self.variables, frames)  # noqa: E731
         scan = None
         if self.method == "polar":
             lo, hi = SCAN_ANGLES

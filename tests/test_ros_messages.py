@@ -1,0 +1,270 @@
+"""fsjax.ros.messages: LaserScan binning, message building (rosbags and rclpy style), rosbag2
+bags that rosbags' Reader and AnyReader open; fsjax.ros.decode: Image / CameraInfo decoding."""
+
+import array
+import math
+from types import SimpleNamespace
+
+import jax
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from fsjax import grid as grid_lib
+from fsjax.errors import FsjaxError
+from fsjax.ros import decode
+from fsjax.ros import messages as m
+
+RNG = np.random.default_rng(0)
+POINTS = RNG.uniform(-5, 5, (7, 3)).astype(np.float32)
+VALID = np.array([True, False, True, True, False, True, True])
+TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
+
+
+# ----------------------------------------------------------------------------- LaserScan
+
+
+def test_points_to_scan_hand_made():
+    # 5 rays at -90, -45, 0, 45, 90 degrees.
+    points = np.array([[2.0, 0.0, 0.0],    # 0 deg, r 2
+                       [1.0, 0.05, 0.0],   # ~3 deg -> ray 2, nearer: wins
+                       [3.0, 3.0, 0.0],    # 45 deg, r 4.24
+                       [0.0, -1.5, 0.0],   # -90 deg, r 1.5
+                       [0.5, 0.0, 0.0],    # 0 deg but invalid
+                       [-1.0, 0.0, 0.0]],  # 180 deg: outside the scan
+                      np.float32)
+    valid = np.array([True, True, True, True, False, True])
+    ranges = np.asarray(m.points_to_scan(points, valid, -math.pi / 2, math.pi / 2, 5))
+    assert ranges.shape == (5,) and ranges.dtype == np.float32
+    np.testing.assert_allclose(ranges[[0, 2, 3]], [1.5, math.hypot(1.0, 0.05), math.hypot(3, 3)],
+                               rtol=1e-6)
+    assert np.isinf(ranges[1]) and np.isinf(ranges[4])
+
+
+def test_points_to_scan_jit_vmap_match_plain():
+    points = RNG.uniform(-4, 4, (3, 40, 3)).astype(np.float32)
+    valid = RNG.uniform(size=(3, 40)) > 0.3
+    plain = np.stack([m.points_to_scan(p, v, -1.0, 1.2, 16) for p, v in zip(points, valid)])
+    scan = jax.jit(m.points_to_scan, static_argnums=(2, 3, 4))
+    batched = jax.vmap(lambda p, v: scan(p, v, -1.0, 1.2, 16))(points, valid)
+    np.testing.assert_array_equal(np.asarray(batched), plain)
+
+
+# ----------------------------------------------------------------------------- rosbag2
+
+
+def read_bag(path):
+    """[(topic, msgtype, bag timestamp, message)] in file order."""
+    with Reader(path) as reader:
+        return [(c.topic, c.msgtype, t, TYPESTORE.deserialize_cdr(raw, c.msgtype))
+                for c, t, raw in reader.messages()]
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_bag_round_trip(tmp_path, storage):
+    path = tmp_path / "bag"
+    stamps = [1_700_000_000_123_456_789, 1_700_000_000_223_456_789]
+    angle_min, angle_max, n = -1.0, 1.0, 11
+    increment = m.scan_increment(angle_min, angle_max, n)
+    scans = []
+    with m.BagWriter(path, frame_id="camera_base", storage=storage) as bag:
+        for k, stamp in enumerate(stamps):
+            bag.write_cloud(POINTS + k, 10.0 + k, VALID, stamp)
+            ranges = np.asarray(m.points_to_scan(POINTS + k, VALID, angle_min, angle_max, n))
+            scans.append(ranges)
+            bag.write_scan(ranges, angle_min, angle_max, increment, stamp, 0.1, 8.0, 10.0 + k)
+
+    messages = read_bag(path)
+    clouds = [m for m in messages if m[1] == "sensor_msgs/msg/PointCloud2"]
+    lasers = [m for m in messages if m[1] == "sensor_msgs/msg/LaserScan"]
+    assert len(clouds) == 2 and len(lasers) == 2 and len(messages) == 4
+    assert {m[0] for m in clouds} == {"/fsjax/points"}
+    assert {m[0] for m in lasers} == {"/fsjax/scan"}
+
+    n_valid = int(VALID.sum())
+    for k, (_, _, timestamp, msg) in enumerate(sorted(clouds, key=lambda m: m[2])):
+        assert timestamp == stamps[k]
+        assert msg.header.frame_id == "camera_base"
+        assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == stamps[k]
+        assert msg.header.stamp.nanosec < 10**9
+        assert (msg.height, msg.width) == (1, n_valid)
+        assert [(f.name, f.offset, f.datatype, f.count) for f in msg.fields] == [
+            ("x", 0, 7, 1), ("y", 4, 7, 1), ("z", 8, 7, 1), ("intensity", 12, 7, 1)]
+        assert msg.point_step == 16 and msg.row_step == 16 * n_valid
+        assert msg.is_dense and not msg.is_bigendian
+        table = np.frombuffer(msg.data.tobytes(), "<f4").reshape(n_valid, 4)
+        np.testing.assert_array_equal(table[:, :3], (POINTS + k)[VALID])
+        np.testing.assert_array_equal(table[:, 3], np.full(n_valid, 10.0 + k, np.float32))
+
+    for k, (_, _, timestamp, msg) in enumerate(sorted(lasers, key=lambda m: m[2])):
+        assert timestamp == stamps[k]
+        assert msg.header.frame_id == "camera_base"
+        assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == stamps[k]
+        assert msg.angle_min == pytest.approx(angle_min) and msg.angle_max == pytest.approx(
+            angle_max)
+        assert msg.angle_increment == pytest.approx(increment)
+        assert (msg.range_min, msg.range_max) == pytest.approx((0.1, 8.0))
+        np.testing.assert_array_equal(msg.ranges, scans[k])
+        np.testing.assert_array_equal(msg.intensities, np.full(n, 10.0 + k, np.float32))
+
+
+def test_bag_errors(tmp_path):
+    existing = tmp_path / "exists"
+    existing.mkdir()
+    with pytest.raises(FsjaxError, match="exists"):
+        m.BagWriter(existing)
+    with pytest.raises(FsjaxError, match="storage"):
+        m.BagWriter(tmp_path / "new", storage="rosbag1")
+    bag = m.BagWriter(tmp_path / "closed")
+    with pytest.raises(FsjaxError, match="not open"):
+        bag.write_cloud(POINTS, 1.0, None, 0)
+    with m.BagWriter(tmp_path / "stamp") as bag:
+        with pytest.raises(FsjaxError, match="stamp_ns"):
+            bag.write_cloud(POINTS, 1.0, None, 1.5)
+        with pytest.raises(FsjaxError, match="stamp_ns"):
+            bag.write_cloud(POINTS, 1.0, None, -1)
+
+
+def test_rclpy_style_build_matches_rosbags_build():
+    # The live publisher builds its messages with build_message(_, rclpy classes, array.array);
+    # check that path on stand-in classes against the rosbags message.
+    class Stub:
+        def __init__(self, **fields):
+            self.__dict__.update(fields)
+
+    message = m.cloud_message(POINTS, 3.0, VALID, 5_000_000_007, "base_link")
+    stub = m.build_message(message, lambda t: type(t, (Stub,), {}), m.rclpy_array)
+    reference = m.build_message(message, TYPESTORE.types.__getitem__)
+    assert isinstance(stub.data, array.array) and stub.data.typecode == "B"
+    assert bytes(stub.data) == reference.data.tobytes()
+    assert (stub.header.stamp.sec, stub.header.stamp.nanosec) == (5, 7)
+    assert [f.name for f in stub.fields] == [f.name for f in reference.fields]
+    assert all(type(getattr(stub, k)) in (int, bool) for k in ("width", "point_step", "is_dense"))
+
+    scan = m.scan_message(np.array([1.0, np.inf], np.float32), 0.0, 0.5, 0.5, 0, 0.1, 5.0)
+    stub = m.build_message(scan, lambda t: type(t, (Stub,), {}), m.rclpy_array)
+    assert stub.ranges.typecode == "f" and list(stub.ranges) == [1.0, math.inf]
+    assert len(stub.intensities) == 0 and type(stub.angle_max) is float
+
+
+def test_bag_with_grid_and_image_opens_with_any_reader(tmp_path):
+    path = tmp_path / "points_bag"
+    spec = grid_lib.GridSpec(resolution_m=0.5, width_cells=4, height_cells=3, origin_xy=(1, -2))
+    logodds = np.zeros((3, 4), np.float32)
+    logodds[0, 1], logodds[2, 3] = 0.85, -0.4
+    with m.BagWriter(path) as bag:
+        bag.write_cloud(POINTS, 2.0, VALID, 7)
+        bag.write_grid(logodds, spec, 7, frame_id="odom")
+    with AnyReader([path], default_typestore=TYPESTORE) as reader:
+        got = {c.topic: reader.deserialize(raw, c.msgtype)
+               for c, _, raw in reader.messages(connections=reader.connections)}
+    assert set(got) == {"/fsjax/points", "/fsjax/grid"}
+    grid = got["/fsjax/grid"]
+    assert grid.header.frame_id == "odom" and grid.header.stamp.nanosec == 7
+    assert (grid.info.width, grid.info.height, grid.info.resolution) == (4, 3, 0.5)
+    assert (grid.info.origin.position.x, grid.info.origin.position.y) == (1.0, -2.0)
+    assert grid.info.origin.orientation.w == 1.0
+    data = np.asarray(grid.data).reshape(3, 4)
+    assert data[0, 1] == 70 and data[2, 3] == 40 and data[1, 1] == -1
+    assert got["/fsjax/points"].width == VALID.sum()
+
+
+def test_image_message_mono_and_rgb():
+    mono = m.image_message(np.array([[0, 255], [255, 0]], np.uint8), 3, "cam")
+    assert mono.fields["encoding"] == "mono8" and mono.fields["step"] == 2
+    rgb = m.image_message(np.zeros((2, 3, 3), np.uint8), 3, "cam")
+    assert rgb.fields["encoding"] == "rgb8" and rgb.fields["step"] == 9
+    assert rgb.fields["data"].size == 18
+    back = decode.image_to_rgb(SimpleNamespace(**{k: v for k, v in rgb.fields.items()
+                                                  if k != "header"}))
+    assert back.shape == (2, 3, 3)
+    with pytest.raises(FsjaxError, match="Image"):
+        m.image_message(np.zeros((2, 2, 4), np.uint8), 0, "cam")
+
+
+# ----------------------------------------------------------------------------- decoding
+
+
+def image_msg(array_, encoding, step=None, bigendian=False, data=None):
+    height, width = array_.shape[:2]
+    raw = array_.tobytes() if data is None else data
+    return SimpleNamespace(height=height, width=width, encoding=encoding,
+                           step=step or len(raw) // max(height, 1), is_bigendian=bigendian,
+                           data=raw)
+
+
+def test_decode_every_encoding():
+    rgb = RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    alpha = np.full((5, 7, 1), 9, np.uint8)
+    cases = {"rgb8": rgb, "bgr8": rgb[..., ::-1], "rgba8": np.concatenate([rgb, alpha], -1),
+             "bgra8": np.concatenate([rgb[..., ::-1], alpha], -1)}
+    for encoding, pixels in cases.items():
+        np.testing.assert_array_equal(
+            decode.image_to_rgb(image_msg(np.ascontiguousarray(pixels), encoding)), rgb)
+    grey = rgb[..., 0]
+    np.testing.assert_array_equal(decode.image_to_rgb(image_msg(grey, "mono8")),
+                                  np.repeat(grey[..., None], 3, 2))
+    wide = grey.astype(np.uint16) * 257  # 8-bit values spread over 16 bits: scale back exactly
+    for bigendian in (False, True):
+        raw = wide.astype(">u2" if bigendian else "<u2")
+        np.testing.assert_array_equal(
+            decode.image_to_rgb(image_msg(raw, "mono16", bigendian=bigendian))[..., 1], grey)
+    padded = np.zeros((5, 24), np.uint8)  # step 24 > 7 * 3: rows padded
+    padded[:, :21] = rgb.reshape(5, 21)
+    np.testing.assert_array_equal(
+        decode.image_to_rgb(image_msg(rgb, "rgb8", step=24, data=padded.tobytes())), rgb)
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(encoding="yuv422"), "encoding 'yuv422' is not supported"),
+    (dict(data=b"\0" * 20), "fewer than step x height"),
+    (dict(step=5), "step 5 is less than"),
+    (dict(width=0), "must be positive"),
+])
+def test_decode_bad_images(change, message):
+    msg = image_msg(np.zeros((4, 6, 3), np.uint8), "rgb8")
+    for key, value in change.items():
+        setattr(msg, key, value)
+    with pytest.raises(FsjaxError, match=message):
+        decode.image_to_rgb(msg)
+
+
+def info_msg(**change):
+    fields = dict(width=64, height=48, k=[50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1],
+                  d=[-0.1, 0.01, 0, 0, 0], distortion_model="plumb_bob")
+    fields.update(change)
+    return SimpleNamespace(**fields)
+
+
+def test_camera_from_info():
+    camera = decode.camera_from_info(info_msg(), height_m=0.4, pitch_deg=25.0)
+    assert (camera.width, camera.height, camera.fx, camera.cy) == (64, 48, 50.0, 23.5)
+    assert camera.distortion_model == "plumb_bob" and camera.distortion[0] == -0.1
+    assert (camera.height_m, camera.pitch_deg) == (0.4, 25.0)
+    fisheye = decode.camera_from_info(info_msg(distortion_model="equidistant", d=[0.1, 0, 0, 0]))
+    assert fisheye.distortion_model == "equidistant"
+    assert decode.camera_from_info(info_msg(d=[], distortion_model="")).distortion_model == "none"
+    scaled = decode.camera_for_frame(camera, 128, 96)
+    assert (scaled.width, scaled.fx) == (128, 100.0)
+    with pytest.raises(FsjaxError, match="another aspect ratio"):
+        decode.camera_for_frame(camera, 64, 64)
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(k=[0.0] * 9), "focal lengths must be positive"),
+    (dict(k=[50.0, 0, 0, 0, 50.0, 0, 0, 0, 1]), "principal point"),
+    (dict(k=[50.0, 1, 31.5, 0, 50.0, 23.5, 0, 0, 1]), "no skew"),
+    (dict(distortion_model="unknown_model"), "not supported"),
+    (dict(width=0), "must be positive"),
+])
+def test_bad_camera_info(change, message):
+    with pytest.raises(FsjaxError, match=message):
+        decode.camera_from_info(info_msg(**change))
+
+
+def test_yaw_of_quaternion():
+    half = 0.3
+    q = SimpleNamespace(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
+    assert decode.yaw_of(q) == pytest.approx(2 * half)
