@@ -10,7 +10,7 @@ node's PointCloud2. Reports, over the frames answered:
   (p50 / p95), so the overhead of ROS around the pipeline is the difference.
 
     python experiments/ros_latency.py --checkpoint runs/camvid224
-    python experiments/ros_latency.py            # a random-init size-224 network
+    python experiments/ros_latency.py            # random weights, size-224 network
 
 Needs the [ros] extra. Prints one JSON object.
 """
@@ -18,6 +18,7 @@ Needs the [ros] extra. Prints one JSON object.
 from __future__ import annotations
 
 import argparse
+import array
 import json
 import os
 import random
@@ -39,16 +40,19 @@ STATS = re.compile(r"latency p50 ([\d.]+) ms p95 ([\d.]+) ms \(pipeline p50 ([\d
 
 
 def random_checkpoint(size: int, folder: Path) -> Path:
-    """A `fsjax train --out` folder with a random-init network (latency does not depend on
-    the weights' values)."""
+    """A `fsjax train --out` folder with random weights (latency does not depend on their
+    values; filled in numpy, so nothing is compiled for it)."""
     import jax
 
     from fsjax import checkpoint, model
     from fsjax.config import ModelConfig, TrainConfig, to_dict
 
     config = ModelConfig(size=size)
-    variables = jax.tree_util.tree_map(np.asarray,
-                                       model.init_variables(config, jax.random.PRNGKey(0)))
+    rng = np.random.default_rng(0)
+    variables = jax.tree_util.tree_map_with_path(
+        lambda path, s: (np.ones(s.shape, np.float32) if path[-1].key in ("scale", "var")
+                         else rng.normal(0.0, 0.05, s.shape).astype(np.float32)),
+        model.abstract_variables(config))
     mngr = checkpoint.manager(folder / checkpoint.LAST, keep=1)
     checkpoint.save(mngr, 1, {"step": np.int32(1), **variables},
                     {"model_config": to_dict(config), "train_config": to_dict(TrainConfig()),
@@ -121,11 +125,12 @@ def main() -> int:
     period = 1.0 / args.rate
     for k in range(args.frames + 5):  # the first 5 warm the path up and are not counted
         msg = Image()
-        stamp = time.time_ns()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
         msg.header.frame_id = "camera_optical"
         msg.height, msg.width, msg.encoding, msg.step = args.height, args.width, "rgb8", 3 * args.width
-        msg.data = images[k % len(images)].tobytes()
+        # array.array: rclpy checks a bytes value element by element in Python (~1 s here)
+        msg.data = array.array("B", images[k % len(images)].tobytes())
+        stamp = time.time_ns()  # as a driver stamps at capture, just before publishing
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
         publisher.publish(msg)
         if k >= 5:
             sent.append(stamp)
@@ -136,8 +141,12 @@ def main() -> int:
     while time.monotonic() < end and sent[-1] not in arrived:
         executor.spin_once(timeout_sec=0.01)
 
-    node_process.send_signal(signal.SIGTERM)
-    node_process.wait(timeout=60)
+    node_process.send_signal(signal.SIGTERM)  # the node logs its totals as it stops
+    try:
+        node_process.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        node_process.kill()
+        sys.exit(f"the node did not stop on SIGTERM; its log: {log}")
     node.destroy_node()
     rclpy.shutdown(context=context)
     latency = np.array([(arrived[s] - s) / 1e6 for s in sent if s in arrived])
@@ -152,7 +161,7 @@ def main() -> int:
                           "p95": round(float(np.percentile(latency, 95)), 1)},
         "node_stamp_to_publish_ms": {"p50": node_p50, "p95": node_p95},
         "pipeline_ms": {"p50": pipe_p50, "p95": pipe_p95},
-        "checkpoint": str(args.checkpoint or f"random init, size {args.size}"),
+        "checkpoint": str(args.checkpoint or f"random weights, size {args.size}"),
     }, indent=2))
     return 0
 

@@ -268,3 +268,40 @@ def test_yaw_of_quaternion():
     half = 0.3
     q = SimpleNamespace(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
     assert decode.yaw_of(q) == pytest.approx(2 * half)
+
+
+# ----------------------------------------------------------------------------- processor
+
+
+def test_processor_fuses_the_grid_over_odometry_poses():
+    """Without ROS: FrameProcessor's messages, and a grid fused in the odometry frame."""
+    from fsjax.config import CameraConfig
+    from fsjax.ros.processor import FrameProcessor
+    from test_pipeline import MODEL, sample_frames, wired_variables
+
+    camera = CameraConfig.default_for(64, 48)
+    frame = sample_frames()[1]  # textured above row 20: a wall ahead
+    fused = FrameProcessor(MODEL, wired_variables(), n_points=16, fuse=True,
+                           grid_resolution_m=0.1, grid_size_m=8.0, blur_reference=1e-3)
+    fused.fused_grid_for(0.0, 0.0)
+    cells = []
+    for k, x in enumerate((0.0, 1.0)):
+        result = fused.process(frame, 10 + k, camera, "cam", pose=(x, 0.0, 0.0),
+                               grid_frame_id="odom")
+        names = [name for name, _ in result.messages]
+        assert names == ["points", "scan", "freespace", "grid"] and result.points > 0
+        grid = dict(result.messages)["grid"]
+        assert grid.fields["header"].fields["frame_id"] == "odom"
+        values = grid.fields["data"].reshape(80, 80)
+        cells.append(set(map(tuple, np.argwhere(values > 50))))
+    assert cells[0] <= cells[1] and cells[1] - cells[0]  # the wall seen from x = 1 adds cells
+    cloud = dict(result.messages)["points"]
+    points = np.frombuffer(cloud.fields["data"].tobytes(), "<f4").reshape(-1, 4)[:, :3]
+    # The second view's wall points, moved by the pose (x + 1 m) into the odometry frame, are
+    # the new occupied cells (cell centres within 1.5 cells of a point).
+    world = points[:, :2] + [1.0, 0.0]
+    rows_cols = np.array(sorted(cells[1] - cells[0]), np.float64)
+    centres = (rows_cols[:, ::-1] + 0.5) * 0.1 - 4.0  # (x, y); the grid's origin is (-4, -4)
+    gap = np.linalg.norm(centres[:, None] - world[None], axis=2).min(axis=1)
+    assert gap.max() < 0.15
+    assert fused.compiles == 1

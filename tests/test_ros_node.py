@@ -5,6 +5,7 @@ Needs the [ros] extra (rclpy and the message wheels): skipped without it, and a 
 FSJAX_REQUIRE_ASSETS=1 (CI installs it with the dev extra).
 """
 
+import array
 import math
 import os
 import random
@@ -138,7 +139,7 @@ class CameraSide:
         msg.height, msg.width = pixels.shape[:2]
         msg.encoding, msg.is_bigendian = encoding, 0
         msg.step = pixels.shape[1] * pixels.shape[2]
-        msg.data = pixels.tobytes()
+        msg.data = array.array("B", pixels.tobytes())  # bytes would be checked per element
         return msg
 
     def spin(self, seconds):
@@ -326,7 +327,7 @@ def test_bad_messages_are_logged_and_the_node_keeps_answering(ros):
         ("encoding", lambda s: _with(camera.image_message(good, s), encoding="yuv422"),
          "encoding 'yuv422' is not supported"),
         ("short data", lambda s: _with(camera.image_message(good, s),
-                                       data=camera.image_message(good, s).data[:1000]),
+                                       data=array.array("B", bytes(1000))),
          "fewer than step x height"),
         ("frame size", lambda s: camera.image_message(np.full((100, 100, 3), 90, np.uint8), s),
          "another aspect ratio"),

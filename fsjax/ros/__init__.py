@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-camera-info", action="store_true",
                         help="ignore camera_info; use --camera or the default camera")
     parser.add_argument("--camera-info-wait", type=float, default=5.0, metavar="S",
-                        help="seconds to wait for camera_info before compiling (default 5)")
+                        help="seconds to wait for camera_info (and --odom) before compiling (default 5)")
     parser.add_argument("--camera", metavar="CALIB.yaml",
                         help="camera_info YAML used until (or instead of) camera_info arrives")
     parser.add_argument("--width", type=_positive_int, default=640,

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
@@ -173,6 +173,11 @@ class FreespaceNode(Node):
                            f" after {args.camera_info_wait:g} s")
         if args.odom:
             self.create_subscription(Odometry, args.odom, self._on_odom, qos)
+            self._wait_for(lambda: self.pose is not None, args.camera_info_wait,
+                           f"no odometry on {self.resolve_topic_name(args.odom)} after "
+                           f"{args.camera_info_wait:g} s", fallback="no grid")
+            if self.pose is not None:  # the fused grid is centred on the first pose
+                self.processor.fused_grid_for(*self.pose[:2])
         camera = self.info_camera or self.base_camera
         tic = time.perf_counter()
         self.processor.prepare(camera)  # warm-up: compile before the first frame arrives
@@ -213,12 +218,13 @@ class FreespaceNode(Node):
         names = MOUNTING_PARAMETERS + ("frame_id", "camera_to_base")
         return {name: getattr(c, name) for name in names}
 
-    def _wait_for(self, done, seconds: float, message: str) -> None:
+    def _wait_for(self, done, seconds: float, message: str, fallback: str = "") -> None:
         deadline = time.monotonic() + seconds
         while not done() and time.monotonic() < deadline and rclpy.ok():
             rclpy.spin_once(self, timeout_sec=0.05)
         if not done():
-            self.get_logger().warning(f"{message}; using {self._fallback} until it arrives")
+            self.get_logger().warning(f"{message}; using {fallback or self._fallback} until "
+                                      f"it arrives")
 
     # ------------------------------------------------------------------ callbacks
 
@@ -302,17 +308,24 @@ def _base_camera(args) -> CameraConfig:
     return CameraConfig.default_for(args.width, args.height, **mounting)
 
 
+def _interrupt(*_) -> None:
+    """SIGTERM (systemd, ros2 launch, docker stop) ends the node like Ctrl-C."""
+    raise KeyboardInterrupt
+
+
 def main(args) -> int:
     """Run the node until Ctrl-C / SIGTERM (see :func:`fsjax.ros.run`)."""
     model_config, variables, _ = checkpoint.load_for_inference(Path(args.checkpoint))
     base_camera = _base_camera(args)
     rclpy.init(args=["fsjax", "--ros-args", *args.ros_args] if args.ros_args else None)
-    # SIGTERM (systemd, ros2 launch, docker stop) ends the node like Ctrl-C.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt))
+    signal.signal(signal.SIGTERM, _interrupt)
     node = None
     try:
         node = FreespaceNode(args, model_config, variables, base_camera)
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():  # a timeout, so that Python's signal handlers run when idle too
+            executor.spin_once(timeout_sec=0.25)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
