@@ -145,11 +145,20 @@ def camera_for_frames(width: int, height: int, calibration: str | Path | None = 
         return camera
     camera = load_camera_yaml(calibration, **mounting)
     if (camera.width, camera.height) != (width, height):
-        if abs(camera.width * height - camera.height * width) > 0.01 * camera.height * width:
-            raise FsjaxError(f"{calibration}: calibrated for {camera.width}x{camera.height} "
-                             f"images but the frames are {width}x{height} (another aspect "
-                             f"ratio); calibrate the camera at the frames' size")
         log(f"fsjax: {calibration}: calibration scaled from {camera.width}x{camera.height} to "
             f"the frames' {width}x{height}")
-        camera = camera.scaled_to(width, height)
+        camera = scaled_to_frames(camera, width, height, where=str(calibration))
     return camera
+
+
+def scaled_to_frames(camera: CameraConfig, width: int, height: int,
+                     where: str = "calibration") -> CameraConfig:
+    """``camera`` for ``width x height`` frames: itself, or rescaled when only the resolution
+    differs (the same aspect ratio within 1 %); FsjaxError naming ``where`` otherwise."""
+    if (camera.width, camera.height) == (width, height):
+        return camera
+    if abs(camera.width * height - camera.height * width) > 0.01 * camera.height * width:
+        raise FsjaxError(f"{where}: calibrated for {camera.width}x{camera.height} images but the "
+                         f"frames are {width}x{height} (another aspect ratio); calibrate the "
+                         f"camera at the frames' size")
+    return camera.scaled_to(width, height)

@@ -309,7 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     inf.add_argument("--input", required=True,
                      help="an image, a folder of images, a video file, or a camera index (0)")
     inf.add_argument("--out", required=True,
-                     help="output folder: overlays/ (or overlay.mp4), birdseye.png, pcd/, points.bag")
+                     help="output folder: overlays/ (or overlay.mp4), birdseye.png, pcd/, points_bag/, grid.*")
     inf.add_argument("--camera", metavar="CALIB.yaml",
                      help="ROS/OpenCV camera_info YAML, optionally with a 'mounting:' mapping "
                           "(default: CameraConfig.default_for the frame size)")
@@ -322,8 +322,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="border extraction method (default polar, the paper's choice)")
     inf.add_argument("--points", type=_positive, default=64, help="border points per frame (default 64)")
     inf.add_argument("--pcd", action="store_true", help="write pcd/<frame>.pcd per frame")
-    inf.add_argument("--bag", action="store_true",
-                     help="write points.bag (rosbag2: PointCloud2 per frame, LaserScan for polar)")
+    inf.add_argument("--bag", action="store_true", help="write points_bag/ (rosbag2: PointCloud2 "
+                     "per frame, LaserScan for polar, OccupancyGrid with --grid)")
+    inf.add_argument("--grid", action="store_true", help="write the fused occupancy grid: "
+                     "grid.png, grid.npy, grid.yaml (ROS map_server)")
     inf.add_argument("--batch-size", type=_positive, default=8, help="frames per batch (default 8)")
     inf.add_argument("--max-frames", type=_positive, help="stop after N frames (a camera runs until Ctrl-C)")
     inf.add_argument("--max-side", type=_positive, default=2048,
@@ -370,6 +372,10 @@ def build_parser() -> argparse.ArgumentParser:
     en.add_argument("--batch-size", type=_positive, default=8, help="scenes rendered at once (default 8)")
     en.add_argument("--json", action="store_true", help="print one JSON object")
     en.set_defaults(run=cmd_eval_nav)
+    from fsjax import ros
+    r2 = commands.add_parser("ros2", help="run as a live ROS 2 node: camera in, points/scan/grid out")
+    ros.add_arguments(r2)
+    r2.set_defaults(run=ros.run)
     dm = commands.add_parser("demo", help="the whole system on synthetic scenes, no download")
     dm.add_argument("--out", default="fsjax-demo", help="output folder (default fsjax-demo)")
     dm.add_argument("--quick", action="store_true", help="a smaller run, under 2 minutes on 2 CPU cores")

@@ -53,6 +53,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0,
     from fsjax.data import synthetic
     from fsjax.data.spec import load_dataset
     from fsjax.model import FreespaceNet
+    from fsjax.outputs import BAG_NAME
 
     preset = PRESETS["quick" if quick else "full"]
     out = Path(out)
@@ -95,7 +96,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0,
                "held_out_scenes": metrics["n_images"], "miou": metrics["miou"],
                "iou_free": metrics["iou_free"], "pretrained": str(weights) if weights else None,
                "checkpoint": str(run_dir), "overlays": str(navigation / "overlays"),
-               "pcd": str(navigation / "pcd"), "bag": str(navigation / "points.bag"),
+               "pcd": str(navigation / "pcd"), "bag": str(navigation / BAG_NAME),
                "birdseye": str(navigation / "birdseye.png"), "inputs": str(out / "inputs.png"),
                "scenes": str(frames_dir), "navigation": navigated["line"]}
     checkpoint.write_json(out / "summary.json", summary)

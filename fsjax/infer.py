@@ -1,5 +1,6 @@
 """``fsjax infer`` as a library function: frames from images, a folder, a video or a camera ->
-the jitted pipeline -> overlays, a bird's-eye plot, PCD files, a rosbag2.
+the jitted pipeline -> overlays, a bird's-eye plot, PCD files, a rosbag2, an occupancy grid
+(the writers are :class:`fsjax.outputs.InferWriters`).
 
 :func:`run` takes an :class:`InferOptions` (the command's flags as fields) and returns a summary;
 the CLI only parses the flags into one. ``fsjax demo`` calls it the same way.
@@ -33,6 +34,7 @@ class InferOptions:
     points: int = 64
     pcd: bool = False
     bag: bool = False
+    grid: bool = False  # the fused occupancy grid: grid.png, grid.npy, grid.yaml
     batch_size: int = 8
     max_frames: int | None = None
     max_side: int = 2048
@@ -54,91 +56,6 @@ def _batches(stream, batch_size: int):
         yield batch
 
 
-class InferWriters:
-    """Everything ``fsjax infer`` writes, per frame: overlays, PCD files, bag, bird's-eye plot."""
-
-    def __init__(self, args: "InferOptions", kind: str, out: Path, camera, model_size: int):
-        import math
-
-        from fsjax import pointcloud, visualize
-
-        self.out, self.camera, self.size = out, camera, model_size
-        self.blur_scale = args.blur_scale
-        self.as_video = kind in ("video", "camera")
-        self.video = None
-        if not self.as_video:
-            (out / "overlays").mkdir(exist_ok=True)
-        self.pcd = out / "pcd" if args.pcd else None
-        if self.pcd:
-            self.pcd.mkdir(exist_ok=True)
-        self.bag = None
-        if args.bag:
-            self.bag = pointcloud.BagWriter(out / "points.bag", frame_id=camera.frame_id)
-            self.bag.__enter__()
-        # LaserScan rays: the polar rays' half-plane, [-pi/2, pi/2] about x forward.
-        self.scan = (-math.pi / 2, math.pi / 2, args.points)
-        self.birdseye = visualize.BirdsEye.for_camera(camera, model_size)
-        self.counts = {"frames": 0, "points": 0}
-
-    def _overlay(self, frame, result, index):
-        from fsjax import visualize
-
-        image = visualize.overlay(frame.image, result.free[index], result.uv[index],
-                                  result.border_valid[index], result.hit[index], size=self.size)
-        if not self.as_video:
-            visualize.write_png(self.out / "overlays" / f"{frame.name}.png", image)
-            return
-        import cv2
-
-        if self.video is None:
-            path = self.out / "overlay.mp4"
-            self.video = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10.0,
-                                         (image.shape[1], image.shape[0]))
-            if not self.video.isOpened():
-                raise FsjaxError(f"{path}: cannot write video (OpenCV has no mp4v encoder)")
-        self.video.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-
-    def write(self, frames, result, ranges) -> None:
-        """One batch: ``frames`` (list of Frame), ``result`` a numpy PipelineOutput (B, ...),
-        ``ranges`` (B, n) LaserScan ranges or None."""
-        from fsjax import pointcloud
-
-        for i, frame in enumerate(frames):
-            points, valid = result.points[i], result.point_valid[i]
-            self._overlay(frame, result, i)
-            self.birdseye.add(points, valid)
-            if self.pcd:
-                pointcloud.write_pcd(self.pcd / f"{frame.name}.pcd", points, result.intensity[i],
-                                     valid)
-            if self.bag:
-                self.bag.write_cloud(points, result.intensity[i], valid, frame.stamp_ns)
-                if ranges is not None:
-                    lo, hi, n = self.scan
-                    self.bag.write_scan(ranges[i], lo, hi, pointcloud.scan_increment(lo, hi, n),
-                                        frame.stamp_ns, 0.0, self.camera.max_range_m,
-                                        float(result.blur[i]) * self.blur_scale)
-            self.counts["frames"] += 1
-            self.counts["points"] += int(valid.sum())
-
-    def close(self) -> None:
-        from fsjax import visualize
-
-        if self.video is not None:
-            self.video.release()
-        if self.bag is not None:
-            self.bag.__exit__(None, None, None)
-        visualize.write_png(self.out / "birdseye.png", self.birdseye.image())
-
-    def where(self) -> str:
-        parts = [f"overlays -> {self.out / ('overlay.mp4' if self.as_video else 'overlays')}",
-                 f"bird's-eye -> {self.out / 'birdseye.png'}"]
-        if self.pcd:
-            parts.append(f"pcd -> {self.pcd}")
-        if self.bag:
-            parts.append(f"bag -> {self.out / 'points.bag'}")
-        return ", ".join(parts)
-
-
 def run(options: InferOptions) -> dict:
     """Run ``options.checkpoint`` on ``options.input``, writing into ``options.out``.
 
@@ -149,7 +66,9 @@ def run(options: InferOptions) -> dict:
     import numpy as np
     from tqdm import tqdm
 
-    from fsjax import calibration, checkpoint, frames as frames_lib, pipeline, pointcloud
+    from fsjax import calibration, checkpoint, frames as frames_lib, pipeline
+    from fsjax.outputs import InferWriters
+    from fsjax.ros.messages import points_to_scan
 
     model_config, variables, _ = checkpoint.load_for_inference(Path(options.checkpoint))
     kind, stream = frames_lib.open_frames(options.input, max_side=options.max_side,
@@ -164,8 +83,7 @@ def run(options: InferOptions) -> dict:
     undistort = pipeline.undistorter_for(camera)  # frames are undistorted here, on the host
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
-    if options.bag and (out / "points.bag").exists():
-        raise FsjaxError(f"{out / 'points.bag'}: already exists; choose another --out or remove it")
+    InferWriters.check_new(out, options.bag)
     run = pipeline.freeze(pipeline.make_pipeline(model_config, camera, options.border,
                                                  options.points, options.blur_scale), variables)
     total = options.max_frames  # video, camera: length unknown
@@ -173,11 +91,13 @@ def run(options: InferOptions) -> dict:
         count = 1 if kind == "image" else len(frames_lib.image_files(options.input))
         total = count if options.max_frames is None else min(count, options.max_frames)
 
-    writers = InferWriters(options, kind, out, camera, model_config.size)
+    writers = InferWriters(out, kind, camera, model_config.size, pcd=options.pcd, bag=options.bag,
+                           grid=options.grid, n_points=options.points,
+                           blur_scale=options.blur_scale)
     scan = None
     if options.border == "polar" and options.bag:  # polar rays mimic a LIDAR: also a LaserScan
         lo, hi, n = writers.scan
-        scan = jax.jit(jax.vmap(lambda p, v: pointcloud.points_to_scan(p, v, lo, hi, n)))
+        scan = jax.jit(jax.vmap(lambda p, v: points_to_scan(p, v, lo, hi, n)))
     bar = None
     try:
         started = time.perf_counter()

@@ -16,7 +16,8 @@ MIOU_FLOOR = 0.60
 IOU_FREE_FLOOR = 0.55
 
 
-def test_demo_quick_writes_every_output(tmp_path, capsys):
+def test_demo_quick_writes_every_output(tmp_path, capsys, monkeypatch, assets_dir):
+    monkeypatch.setenv("FSJAX_ASSETS", str(assets_dir))  # the demo finds the ImageNet file there
     out = tmp_path / "demo"
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
@@ -40,6 +41,7 @@ def test_demo_quick_writes_every_output(tmp_path, capsys):
     assert list(cloud.fields)[:4] == ["x", "y", "z", "intensity"]
     np.testing.assert_array_equal(cloud.numpy(("x", "y", "z")), points)
     np.testing.assert_array_equal(cloud.numpy(("intensity",))[:, 0], intensity)
+    assert (out / "navigation" / "points_bag").is_dir()
     check_bag(out / "navigation", frames=8, first_cloud_points=len(points))
 
 

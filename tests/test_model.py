@@ -1,6 +1,5 @@
 """FreespaceNet: shapes at the paper's sizes, size and FLOPs, gradients, ablation switches."""
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp
