@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from fsjax.errors import FsjaxError
+from fsjax.runtime import add_runtime_arguments
 
 
 def _model_config_from_args(args, size: int):
@@ -207,18 +208,28 @@ def cmd_eval(args) -> int:
     from fsjax.data.spec import load_dataset
     from fsjax.model import FreespaceNet
 
+    from fsjax import runtime
+
     model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
     dataset = load_dataset(args.data, args.split)
+    predictor = runtime.predictor_from_args(args, model_config, variables, meta, log=_note)
     from tqdm import tqdm
-    metrics = evaluate.evaluate(FreespaceNet(model_config), variables, dataset.frames, dataset.labels,
+    net = FreespaceNet(model_config)
+    metrics = evaluate.evaluate(net, variables, dataset.frames, dataset.labels,
                                 batch_size=args.batch_size,
-                                progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)))
+                                progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)),
+                                confusion_fn=evaluate.make_confusion_fn(net, predictor.apply))
+    metrics.update(runtime=predictor.runtime, precision=predictor.precision)
     if args.json:
         print(json.dumps(metrics))
     else:
         for key, value in metrics.items():
             print(f"{key:>15}  {value:.4f}" if isinstance(value, float) else f"{key:>15}  {value}")
     return 0
+
+
+def _note(message: str) -> None:
+    print(f"fsjax: {message}", file=sys.stderr)
 
 
 def _infer_camera(args, width: int, height: int):
@@ -358,9 +369,10 @@ def cmd_infer(args) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from fsjax import checkpoint, frames as frames_lib, pipeline, pointcloud
+    from fsjax import checkpoint, frames as frames_lib, pipeline, pointcloud, runtime
 
-    model_config, variables, _ = checkpoint.load_for_inference(Path(args.checkpoint))
+    model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
+    predictor = runtime.predictor_from_args(args, model_config, variables, meta, log=_note)
     kind, stream = frames_lib.open_frames(args.input, max_side=args.max_side,
                                           max_frames=args.max_frames)
     first = next(stream, None)
@@ -374,7 +386,7 @@ def cmd_infer(args) -> int:
     if args.bag and (out / "points.bag").exists():
         raise FsjaxError(f"{out / 'points.bag'}: already exists; choose another --out or remove it")
     run = pipeline.freeze(pipeline.make_pipeline(model_config, camera, args.border, args.points,
-                                                 args.blur_scale), variables)
+                                                 args.blur_scale, network=predictor.apply), variables)
     total = args.max_frames  # video, camera: length unknown
     if kind in ("image", "folder"):
         count = 1 if kind == "image" else len(frames_lib.image_files(args.input))
@@ -415,7 +427,7 @@ def cmd_infer(args) -> int:
     fps = frames_done / pipeline_s if pipeline_s > 0 else float("nan")
     print(f"fsjax infer: {frames_done} frames, {fps:.1f} fps (pipeline only, batch "
           f"{args.batch_size}, {width}x{height} -> {model_config.size}, on "
-          f"{jax.devices()[0].platform}; compile {compile_s:.1f} s), "
+          f"{jax.devices()[0].platform}, network on {predictor.name}; compile {compile_s:.1f} s), "
           f"{writers.counts['points']} points; {writers.where()}")
     return 0
 
@@ -477,7 +489,8 @@ def cmd_export(args) -> int:
     if args.dtype:
         config = dataclasses.replace(config, dtype=args.dtype)
     summary = export.export(config, variables, args.format, Path(args.out), batch=args.batch,
-                            relu6_as_relu=args.relu6_as_relu)
+                            relu6_as_relu=args.relu6_as_relu, precision=args.precision,
+                            calibration=args.calibration)
     print(json.dumps(summary))
     return 0
 
@@ -723,6 +736,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--split", default="val", choices=("train", "val", "test"), help="split (default val)")
     ev.add_argument("--batch-size", type=_positive, default=8, help="frames per batch (default 8)")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
+    add_runtime_arguments(ev)
     ev.set_defaults(run=cmd_eval)
     inf = commands.add_parser("infer", help="run a checkpoint on images, a video or a camera: "
                               "overlays, bird's-eye plot, PCD, rosbag2, fps")
@@ -751,6 +765,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="shrink frames whose longer side exceeds this on read (default 2048)")
     inf.add_argument("--blur-scale", type=float, default=1.0,
                      help="point intensity = blur factor x this (default 1)")
+    add_runtime_arguments(inf)
     inf.set_defaults(run=cmd_infer)
     be = commands.add_parser("bench", help="latency and throughput, with PyTorch / ONNX Runtime peers")
     be.add_argument("--size", type=_size, nargs="+", default=[224, 512, 768],
@@ -778,6 +793,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--dtype", choices=("float32", "bfloat16"), help="compute dtype (default: the checkpoint's)")
     ex.add_argument("--relu6-as-relu", action="store_true",
                     help="write ReLU6 as relu(x) - relu(x - 6) (the paper's TensorRT rewrite)")
+    ex.add_argument("--precision", choices=("float32", "int8"), default="float32",
+                    help="int8: calibrated QDQ graph (ONNX; needs --calibration)")
+    ex.add_argument("--calibration", metavar="SPEC", help="int8: dataset spec of calibration frames")
     ex.set_defaults(run=cmd_export)
 
     en = commands.add_parser("eval-nav", help="navigation accuracy of border methods on synthetic scenes")

@@ -67,22 +67,26 @@ def logits_to_frame(logits: jax.Array, frame_hw: tuple[int, int], crop_keep: flo
     return jnp.pad(free, ((0, 0), (height - kept, 0), (0, 0)))
 
 
-def make_predict_fn(model: FreespaceNet) -> Callable:
-    """Jitted ``(variables, frames (B,H,W,3) uint8) -> (B,H,W) uint8`` freespace maps."""
+def make_predict_fn(model: FreespaceNet, network: Callable | None = None) -> Callable:
+    """Jitted ``(variables, frames (B,H,W,3) uint8) -> (B,H,W) uint8`` freespace maps.
+
+    ``network`` ``(variables, image, aux) -> logits`` runs the network elsewhere (a
+    :class:`fsjax.runtime.Predictor`'s ``apply``); default ``model.apply``."""
     config = model.config
+    network = network or model.apply
 
     @jax.jit
     def predict(variables, frames):
         image, aux = preprocess.preprocess(frames, config.size)
-        logits = model.apply(variables, image, aux if config.aux else None)
+        logits = network(variables, image, aux if config.aux else None)
         return logits_to_frame(logits, frames.shape[1:3])
 
     return predict
 
 
-def make_confusion_fn(model: FreespaceNet) -> Callable:
+def make_confusion_fn(model: FreespaceNet, network: Callable | None = None) -> Callable:
     """Jitted ``(variables, frames uint8 (B,H,W,3), labels uint8 (B,H,W)) -> (2,2)`` counts."""
-    predict = make_predict_fn(model)
+    predict = make_predict_fn(model, network)
 
     @jax.jit
     def confusion(variables, frames, labels):

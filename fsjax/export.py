@@ -15,7 +15,11 @@ logits is free space.)
   formulations (``fast_ops=False``): grouped and transposed convolutions then become single
   ONNX ``Conv`` / ``ConvTranspose`` nodes, which ONNX Runtime and TensorRT run natively,
   instead of the slices and sums of :mod:`fsjax.ops` that only help XLA:CPU.
-  Float32 only.
+  jax2onnx keeps fsjax's NHWC layout by wrapping every convolution in a pair of
+  ``Transpose`` nodes; :func:`lay_out` cancels them (ONNX Runtime's transpose optimizer,
+  saved), so the graph is NCHW inside, NHWC only at its three ends, and OpenVINO runs it as
+  fast as an NCHW export of the same network (measured: ``fsjax bench`` times
+  fsjax-openvino beside the openvino peer, the PyTorch transcription's NCHW export). Float32; :func:`quantize_onnx` makes the calibrated int8 graph.
 
 ``relu6_as_relu`` (either format) writes ReLU6 as relu(x) - relu(x - 6), the paper's
 TensorRT rewrite.
@@ -29,12 +33,15 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from fsjax.config import ModelConfig
 from fsjax.errors import FsjaxError
 from fsjax.model import inference_fn, input_shapes
 
 FORMATS = ("stablehlo", "onnx")
+PRECISIONS = ("float32", "int8")
+CALIBRATION_FRAMES = 32
 
 
 def _input_specs(config: ModelConfig, batch: int) -> list:
@@ -62,8 +69,10 @@ def _require_jax2onnx():
     return to_onnx
 
 
-def export_onnx(config: ModelConfig, variables: Any, batch: int = 1, relu6_as_relu: bool = False):
-    """ONNX ``ModelProto`` of the network (weights included) for ``batch``, via jax2onnx.
+def export_onnx(config: ModelConfig, variables: Any, batch: int = 1, relu6_as_relu: bool = False,
+                layout: bool = True):
+    """ONNX ``ModelProto`` of the network (weights included) for ``batch``, via jax2onnx,
+    laid out for the runtimes (:func:`lay_out`) unless ``layout`` is False.
 
     Inputs are named ``image`` (and ``aux``), the output ``logits``.
     """
@@ -73,9 +82,88 @@ def export_onnx(config: ModelConfig, variables: Any, batch: int = 1, relu6_as_re
     to_onnx = _require_jax2onnx()
     plain = dataclasses.replace(config, fast_ops=False, relu6_as_relu=relu6_as_relu)
     names = ["image", "aux"][:len(_input_specs(plain, batch))]
-    fn = inference_fn(plain, variables)
-    return to_onnx(fn, _input_specs(plain, batch), model_name="freespacenet",
-                   input_names=names, output_names=["logits"])
+    fn = inference_fn(plain, variables)  # the one line that picks the plain (XLA) layers above
+    proto = to_onnx(fn, _input_specs(plain, batch), model_name="freespacenet",
+                    input_names=names, output_names=["logits"])
+    return lay_out(proto) if layout else proto
+
+
+def lay_out(proto):
+    """The same graph with jax2onnx's per-convolution NHWC<->NCHW ``Transpose`` pairs
+    cancelled: ONNX Runtime's transpose optimizer at its *basic* level (standard ONNX ops
+    only, so any runtime reads the result), saved. The optimizer's stale shape annotations
+    and unused operator-set imports are dropped."""
+    import tempfile
+
+    import onnx
+    import onnxruntime as ort
+
+    with tempfile.TemporaryDirectory() as folder:
+        options = ort.SessionOptions()
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+        options.optimized_model_filepath = str(Path(folder) / "laid.onnx")
+        options.log_severity_level = 3
+        ort.InferenceSession(proto.SerializeToString(), options, providers=["CPUExecutionProvider"])
+        laid = onnx.load(options.optimized_model_filepath)
+    del laid.graph.value_info[:]
+    used = {node.domain for node in laid.graph.node}
+    kept = [o for o in laid.opset_import if o.domain in used or o.domain in ("", "ai.onnx")]
+    del laid.opset_import[:]
+    laid.opset_import.extend(kept)
+    return laid
+
+
+def calibration_frames(spec: str, count: int = CALIBRATION_FRAMES, split: str = "train"):
+    """Up to ``count`` uint8 frames of the dataset ``spec`` (evenly spread over the split)."""
+    from fsjax.data.spec import load_dataset
+
+    frames = load_dataset(spec, split).frames
+    if len(frames) == 0:
+        raise FsjaxError(f"--calibration {spec}: no frames in its {split} split")
+    picks = np.linspace(0, len(frames) - 1, min(count, len(frames))).round().astype(int)
+    return np.asarray(frames)[np.unique(picks)]
+
+
+def quantize_onnx(float_model: bytes, config: ModelConfig, frames) -> bytes:
+    """Calibrated int8 ONNX (QDQ) of a float32 :func:`export_onnx` model (bytes).
+
+    The quantizer is ONNX Runtime's static quantization (``quantize_static``): int8 weights
+    per output channel, uint8 activations with ranges from ``frames`` (uint8 ``(N, H, W, 3)``,
+    preprocessed by fsjax as in inference). Why this one rather than NNCF: it writes plain
+    QuantizeLinear/DequantizeLinear pairs that *both* runtimes run as int8 (OpenVINO fuses
+    them into its int8 kernels as fast as NNCF's own output, measured); NNCF 3.4's ONNX
+    output fails ONNX Runtime 1.32's QDQ fusion ("output_dtype INT8 does not match
+    y_zero_point type UINT8"), so one artifact could not serve both.
+    """
+    import tempfile
+
+    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
+                                          quantize_static)
+
+    from fsjax import preprocess
+
+    feeds = []
+    for frame in np.asarray(frames, np.uint8):
+        image, aux = preprocess.preprocess(jnp.asarray(frame[None]), config.size)
+        feed = {"image": np.asarray(image, np.float32)}
+        if config.aux:
+            feed["aux"] = np.asarray(aux, np.float32)
+        feeds.append(feed)
+
+    class Frames(CalibrationDataReader):
+        def __init__(self):
+            self.items = iter(feeds)
+
+        def get_next(self):
+            return next(self.items, None)
+
+    with tempfile.TemporaryDirectory() as folder:
+        source, target = Path(folder) / "float.onnx", Path(folder) / "int8.onnx"
+        source.write_bytes(float_model)
+        quantize_static(str(source), str(target), Frames(), quant_format=QuantFormat.QDQ,
+                        per_channel=True, activation_type=QuantType.QUInt8,
+                        weight_type=QuantType.QInt8)
+        return target.read_bytes()
 
 
 def write(path: Path, data: bytes) -> None:
@@ -92,21 +180,31 @@ def write(path: Path, data: bytes) -> None:
 
 
 def export(config: ModelConfig, variables: Any, fmt: str, out: Path, batch: int = 1,
-           relu6_as_relu: bool = False) -> dict:
-    """Export to ``out`` in format ``fmt`` ("stablehlo" or "onnx"); returns a summary dict."""
+           relu6_as_relu: bool = False, precision: str = "float32",
+           calibration: str | None = None) -> dict:
+    """Export to ``out`` in format ``fmt`` ("stablehlo" or "onnx"); returns a summary dict.
+    ``precision`` "int8" (ONNX only) calibrates on frames of the dataset spec ``calibration``."""
     if fmt not in FORMATS:
         raise FsjaxError(f"export: format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    if precision not in PRECISIONS:
+        raise FsjaxError(f"--precision: must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "int8" and (fmt != "onnx" or not calibration):
+        raise FsjaxError("--precision int8: needs --format onnx and --calibration SPEC (frames "
+                         "to calibrate on, e.g. camvid:DIR)")
     if relu6_as_relu:
         config = dataclasses.replace(config, relu6_as_relu=True)
     if fmt == "stablehlo":
         data = export_stablehlo(config, variables, batch)
     else:
         data = export_onnx(config, variables, batch, relu6_as_relu).SerializeToString()
+        if precision == "int8":
+            data = quantize_onnx(data, config, calibration_frames(calibration))
     write(out, data)
     inputs = {spec_name: list(spec.shape) for spec_name, spec in
               zip(("image", "aux"), _input_specs(config, batch))}
     return {"format": fmt, "out": str(out), "bytes": len(data), "inputs": inputs,
-            "output": {"logits": [batch, config.size, config.size, 2]}, "dtype": config.dtype}
+            "output": {"logits": [batch, config.size, config.size, 2]}, "dtype": config.dtype,
+            "precision": precision}
 
 
 def onnx_session(model_bytes: bytes, threads: int | None = None):

@@ -79,7 +79,7 @@ def _check_options(method: str, n_points: int, blur_scale: float) -> None:
 def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
                   keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
-                  max_range_px: float | None = None) -> Callable:
+                  max_range_px: float | None = None, network: Callable | None = None) -> Callable:
     """The single-frame pipeline ``(variables, frame (H, W, 3) uint8) -> PipelineOutput``.
 
     Pure and not jitted (``jax.jit`` or ``jax.vmap`` it). All arguments here are static.
@@ -94,9 +94,12 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
       frames_undistorted: True when frames were undistorted (same K) before this function or
         the camera has no distortion; False to undistort the border pixels here.
       max_range_px: polar/vertical no-return range in model pixels (see fsjax.border).
+      network: ``(variables, image, aux) -> logits``, where the network runs (default
+        ``FreespaceNet(model_config).apply``; a :class:`fsjax.runtime.Predictor`'s ``apply``
+        runs it on another runtime or precision, the rest of the pipeline unchanged).
     """
     _check_options(method, n_points, blur_scale)
-    model = FreespaceNet(model_config)
+    network = network or FreespaceNet(model_config).apply
     size = model_config.size
 
     def frame_fn(variables, frame) -> PipelineOutput:
@@ -108,7 +111,7 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
                              f"CameraConfig.scaled_to")
         frame = frame.astype(jnp.uint8)
         image, aux = preprocess.preprocess(frame[None], size, keep)
-        logits = model.apply(variables, image, aux if model_config.aux else None)
+        logits = network(variables, image, aux if model_config.aux else None)
         free = freespace_map(logits)[0] != 0
         found = border_lib.border_points(free, method, n_points, max_range_px=max_range_px)
         points, point_valid = geometry.model_pixels_to_ground(
@@ -124,7 +127,7 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
 def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
                   keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
-                  max_range_px: float | None = None) -> Callable:
+                  max_range_px: float | None = None, network: Callable | None = None) -> Callable:
     """The batched pipeline, jitted: ``(variables, frames (B, H, W, 3) uint8) -> PipelineOutput``
     with a leading ``B`` axis on every field (see :class:`PipelineOutput`).
 
@@ -133,7 +136,7 @@ def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str =
     compilation.
     """
     frame_fn = make_frame_fn(model_config, camera, method, n_points, blur_scale, keep,
-                             frames_undistorted, max_range_px)
+                             frames_undistorted, max_range_px, network)
     return jax.jit(jax.vmap(frame_fn, in_axes=(None, 0)))
 
 

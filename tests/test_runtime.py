@@ -1,0 +1,179 @@
+"""The network on ONNX Runtime and OpenVINO gives JAX's freespace maps on real CamVid frames;
+int8 calibrates from a dataset spec; the runtime flags work on infer / eval / export."""
+
+import importlib
+import os
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from fsjax import checkpoint, evaluate, export, model, runtime
+from fsjax.cli import main
+from fsjax.config import ModelConfig, TrainConfig, to_dict
+from fsjax.errors import FsjaxError
+
+MODEL = ModelConfig(size=64)
+FRAMES = 6
+
+
+def require_module(name: str):
+    """Import ``name``; skip without it, or fail under FSJAX_REQUIRE_ASSETS=1 (as CI sets)."""
+    try:
+        return importlib.import_module(name)
+    except ImportError as error:
+        message = f"needs the {name} package ({error}); install it with {runtime.INSTALL}"
+        if os.environ.get("FSJAX_REQUIRE_ASSETS") == "1":
+            pytest.fail(message + " and FSJAX_REQUIRE_ASSETS=1 is set")
+        pytest.skip(message)
+
+
+@pytest.fixture(scope="module")
+def camvid_subset(tmp_path_factory):
+    """A CamVid-layout folder linking the first frames (and annotations) of train and val."""
+    from conftest import require_shared
+
+    source = require_shared("data", "camvid")
+    root = tmp_path_factory.mktemp("camvid")
+    for split in ("train", "val"):
+        for folder in (split, split + "annot"):
+            (root / folder).mkdir()
+            for path in sorted((source / folder).iterdir())[:FRAMES]:
+                (root / folder / path.name).symlink_to(path)
+    return root
+
+
+@pytest.fixture(scope="module")
+def val(camvid_subset):
+    from fsjax.data.spec import load_dataset
+
+    return load_dataset(f"camvid:{camvid_subset}", "val")
+
+
+@pytest.fixture(scope="module")
+def checkpoint_dir(tmp_path_factory):
+    """A `fsjax train --out` folder with random weights (away from init) at size 64, step 7."""
+    initial = model.init_variables(MODEL, jax.random.PRNGKey(0))
+    rng = np.random.default_rng(0)
+    variables = {"params": jax.tree_util.tree_map(
+        lambda x: np.asarray(x + 0.05 * rng.standard_normal(x.shape), np.float32), initial["params"]),
+        "batch_stats": jax.tree_util.tree_map(
+            lambda x: np.abs(x + 0.2 * rng.standard_normal(x.shape)).astype(np.float32),
+            initial["batch_stats"])}
+    out = tmp_path_factory.mktemp("run")
+    mngr = checkpoint.manager(out / checkpoint.LAST, keep=1)
+    checkpoint.save(mngr, 7, {"step": np.int32(7), **variables},
+                    {"model_config": to_dict(MODEL), "train_config": to_dict(TrainConfig()), "step": 7})
+    mngr.close()
+    return out
+
+
+def _maps(predictor, variables, frames):
+    predict = evaluate.make_predict_fn(model.FreespaceNet(MODEL), predictor.apply)
+    return np.asarray(predict(variables, frames))
+
+
+@pytest.mark.parametrize("name, precision, minimum", [
+    ("onnxruntime", "float32", 0.995), ("openvino", "float32", 0.995),
+    ("openvino", "bfloat16", 0.95), ("openvino", "int8", 0.9), ("onnxruntime", "int8", 0.9)])
+def test_runtime_freespace_maps_equal_jax_on_camvid(name, precision, minimum, checkpoint_dir,
+                                                    camvid_subset, val):
+    require_module(name)
+    require_module("jax2onnx")
+    config, variables, meta = checkpoint.load_for_inference(checkpoint_dir)
+    reference = _maps(runtime.jax_predictor(config), variables, val.frames)
+    predictor = runtime.build_predictor(name, precision, config, variables, checkpoint_dir,
+                                        meta["step"], calibration=f"camvid:{camvid_subset}")
+    got = _maps(predictor, variables, val.frames)
+    agreement = float((got == reference).mean())
+    free = float(reference.mean())
+    print(f"\n{name} {precision}: freespace map agrees with jax float32 on {100 * agreement:.3f} % "
+          f"of pixels ({len(val.frames)} CamVid val frames, {100 * free:.1f} % free)")
+    assert 0.05 < free < 0.95  # the maps are not trivially constant
+    assert agreement >= minimum
+
+
+def test_export_is_cached_by_step_size_and_precision(checkpoint_dir):
+    require_module("jax2onnx")
+    require_module("onnxruntime")
+    config, variables, meta = checkpoint.load_for_inference(checkpoint_dir)
+    path = runtime.cached_export(checkpoint_dir, config, variables, meta["step"], "bfloat16")
+    assert path == checkpoint_dir / "export" / "freespacenet-step7-64-float32.onnx"
+    stamp = path.stat().st_mtime_ns
+    assert runtime.cached_export(checkpoint_dir, config, variables, 7, "float32") == path
+    assert path.stat().st_mtime_ns == stamp  # reused, not exported again
+    assert runtime.cache_path(checkpoint_dir, 8, 64, "int8").name == "freespacenet-step8-64-int8.onnx"
+
+
+def test_the_layout_leaves_transposes_only_at_the_graph_ends(checkpoint_dir):
+    require_module("jax2onnx")
+    require_module("onnxruntime")
+    config, variables, _ = checkpoint.load_for_inference(checkpoint_dir)
+    raw = export.export_onnx(config, variables, layout=False)
+    laid = export.export_onnx(config, variables)
+    count = lambda proto: sum(node.op_type == "Transpose" for node in proto.graph.node)  # noqa: E731
+    assert count(raw) > 50 and count(laid) == 3  # image and aux in, logits out
+
+
+def test_infer_on_openvino_bfloat16_writes_what_jax_writes(tmp_path, checkpoint_dir, camvid_subset,
+                                                           capsys):
+    require_module("openvino")
+    require_module("jax2onnx")
+    outputs = {}
+    for name, precision in (("jax", "float32"), ("openvino", "bfloat16")):
+        out = tmp_path / name
+        code = main(["infer", "--checkpoint", str(checkpoint_dir), "--input",
+                     str(camvid_subset / "val"), "--out", str(out), "--pcd", "--bag",
+                     "--batch-size", "2", "--runtime", name, "--precision", precision])
+        assert code == 0
+        assert f"network on {name}-{precision}" in capsys.readouterr().out
+        outputs[name] = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert outputs["openvino"] == outputs["jax"] and len(outputs["jax"]) >= 2 * FRAMES
+
+
+def test_eval_and_int8_export_from_the_command_line(tmp_path, checkpoint_dir, camvid_subset, capsys):
+    require_module("onnxruntime")
+    require_module("jax2onnx")
+    import json
+
+    results = {}
+    for name in ("jax", "onnxruntime"):
+        assert main(["eval", "--checkpoint", str(checkpoint_dir), "--data", f"camvid:{camvid_subset}",
+                     "--runtime", name, "--json"]) == 0
+        results[name] = json.loads(capsys.readouterr().out)
+    assert results["onnxruntime"]["runtime"] == "onnxruntime"
+    assert abs(results["onnxruntime"]["miou"] - results["jax"]["miou"]) < 0.005
+    out = tmp_path / "int8.onnx"
+    assert main(["export", "--checkpoint", str(checkpoint_dir), "--format", "onnx", "--out", str(out),
+                 "--precision", "int8", "--calibration", f"camvid:{camvid_subset}"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    import onnx
+
+    ops = {node.op_type for node in onnx.load(str(out)).graph.node}
+    assert summary["precision"] == "int8" and {"QuantizeLinear", "DequantizeLinear"} <= ops
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--runtime", "jax", "--precision", "int8"], "runs on --runtime openvino or onnxruntime"),
+    (["--runtime", "onnxruntime", "--precision", "bfloat16"], "no bfloat16"),
+    (["--runtime", "openvino", "--precision", "int8"], "pass --calibration SPEC"),
+])
+def test_runtime_mistakes_exit_2_with_one_line(argv, message, tmp_path, checkpoint_dir, camvid_subset,
+                                               capsys):
+    if "openvino" in argv:
+        require_module("openvino")
+    code = main(["eval", "--checkpoint", str(checkpoint_dir), "--data", f"camvid:{camvid_subset}",
+                 "--export-cache", str(tmp_path), *argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and message in err[-1]
+
+
+def test_a_missing_runtime_package_exits_2_with_the_install_line(monkeypatch, checkpoint_dir,
+                                                                 camvid_subset, capsys):
+    monkeypatch.setitem(sys.modules, "openvino", None)  # import openvino now raises ImportError
+    with pytest.raises(FsjaxError, match=r"pip install -e '\.\[deploy\]'"):
+        runtime.check_choice("openvino", "float32")
+    code = main(["eval", "--checkpoint", str(checkpoint_dir), "--data", f"camvid:{camvid_subset}",
+                 "--runtime", "openvino"])
+    assert code == 2 and "pip install -e '.[deploy]'" in capsys.readouterr().err
