@@ -274,8 +274,9 @@ TARGETS = (("inference", "torch-eager", "float32", 1, 0.8), ("inference", "onnxr
 
 
 def check_targets(rows: Sequence[dict]) -> list[dict]:
-    """Each measured peer figure that has a target: its ratio, the limit and whether it is met."""
-    checks = []
+    """Each measured peer figure that has a target: its ratio, the limit and whether it is met;
+    and, where the runtimes were timed (:func:`bench_deploy_case`), the deployment targets."""
+    checks = _deploy_targets(rows)
     for task, peer, dtype, batch, limit in TARGETS:
         for r in rows:
             if ((r["task"], r["impl"], r["dtype"]) == (task, peer, dtype) and "ratio" in r
@@ -285,11 +286,149 @@ def check_targets(rows: Sequence[dict]) -> list[dict]:
     return checks
 
 
+# ----------------------------------------------------------- fsjax on its deployment runtimes
+
+# (runtime, precision) pairs timed at batch 1 beside JAX; see fsjax.runtime.
+DEPLOY = (("onnxruntime", "float32"), ("onnxruntime", "int8"), ("openvino", "float32"),
+          ("openvino", "bfloat16"), ("openvino", "int8"))
+
+
+def deploy_impl(runtime: str) -> str:
+    return "fsjax" if runtime == "jax" else f"fsjax-{runtime}"
+
+
+def runtime_models(config: ModelConfig, variables, runtimes: Sequence[tuple[str, str]], folder: str,
+                   calibration_frames: int = 4) -> tuple[dict, dict]:
+    """``({(runtime, precision): ONNX path}, {(runtime, precision): why skipped})`` for the
+    non-JAX pairs: fsjax's own export of ``variables`` and its int8 calibrated on random frames
+    (random weights: only speed is measured)."""
+    from pathlib import Path
+
+    from fsjax import export, runtime as runtime_lib
+
+    paths, skipped = {}, {}
+    base = Path(folder) / f"fsjax-{config.size}-float32.onnx"
+    for pair in runtimes:
+        try:
+            runtime_lib.check_choice(*pair)
+            if not base.exists():
+                export.write(base, export.export_onnx(config, variables).SerializeToString())
+            path = base
+            if pair[1] == "int8":
+                path = base.with_name(f"fsjax-{config.size}-int8.onnx")
+                if not path.exists():
+                    frames = np.random.default_rng(0).integers(
+                        0, 256, (calibration_frames, config.size, config.size, 3), np.uint8)
+                    export.write(path, export.quantize_onnx(base.read_bytes(), config, frames))
+            paths[pair] = path
+        except Exception as error:  # one runtime missing must not stop the suite
+            skipped[pair] = _skipped(error)
+    return paths, skipped
+
+
+def bench_deploy_case(config: ModelConfig, variables, dtypes: Sequence[str], runtimes, peers: Sequence[Peer],
+                      repeats: int, folder: str, threads: int | None = None) -> list[dict]:
+    """Batch 1, one size: fsjax on JAX (each dtype), fsjax on each (runtime, precision) and
+    every inference peer (any dtype), all timed interleaved in one :func:`time_fns` run."""
+    from fsjax import runtime as runtime_lib
+
+    batch = 1
+    runs: dict[str, Callable[[], Any]] = {}
+    rows: dict[str, dict] = {}
+    for dtype in dtypes:
+        runs[f"fsjax/{dtype}"] = inference_runner(dataclasses.replace(config, dtype=dtype), variables, batch)
+        rows[f"fsjax/{dtype}"] = {"task": "inference", "impl": "fsjax", "size": config.size, "batch": batch,
+                                  "dtype": dtype, "runtime": "jax"}
+    paths, skipped = runtime_models(config, variables, runtimes, folder)
+    image, aux = random_inputs(config, batch)
+    inputs = (image,) + ((aux,) if config.aux else ())
+    for pair in runtimes:
+        key = f"{deploy_impl(pair[0])}/{pair[1]}"
+        rows[key] = {"task": "inference", "impl": deploy_impl(pair[0]), "size": config.size,
+                     "batch": batch, "dtype": pair[1], "runtime": pair[0]}
+        if pair in paths:
+            run = runtime_lib.onnx_runner(paths[pair], pair[0], pair[1], threads or os.cpu_count())
+            runs[key] = lambda run=run: run(*inputs)
+        else:
+            rows[key]["skipped"] = skipped[pair]
+    first_call_s = {}
+    for peer in peers:
+        key = f"{peer.name}/{peer.dtype}"
+        rows[key] = _peer_row(peer, config, batch)
+        try:
+            run = peer.make(config, variables, batch)
+            start = time.perf_counter()
+            jax.block_until_ready(run())
+            first_call_s[key] = time.perf_counter() - start
+            runs[key] = run
+        except Exception as error:
+            rows[key]["skipped"] = _skipped(error)
+    timings = time_fns(runs, repeats)
+    out = []
+    for key, row in rows.items():
+        if key in timings:
+            timing = timings[key]
+            if key in first_call_s:
+                timing = dataclasses.replace(timing, compile_s=first_call_s[key])
+            row = _timed_row(row, timing, batch)
+        out.append(row)
+    return out
+
+
+def bench_pipelines(config: ModelConfig, variables, dtypes: Sequence[str], runtimes, repeats: int,
+                    folder: str, threads: int | None = None) -> list[dict]:
+    """The whole chain (uint8 480x640 frame -> 3D points, batch 1) with the network on JAX
+    (each dtype) and on each (runtime, precision), timed interleaved; frames/s in ``per_s``."""
+    from fsjax import pipeline, runtime as runtime_lib
+
+    camera = CameraConfig()
+    frames = jnp.asarray(np.random.default_rng(0).integers(0, 256, (1, camera.height, camera.width, 3),
+                                                           np.uint8))
+    predictors = {("jax", d): runtime_lib.jax_predictor(config, d) for d in dtypes}
+    paths, skipped = runtime_models(config, variables, runtimes, folder)
+    for pair, path in paths.items():
+        predictors[pair] = runtime_lib.onnx_predictor(path, config, *pair, threads or os.cpu_count())
+    runs = {}
+    for pair, predictor in predictors.items():
+        run = pipeline.freeze(pipeline.make_pipeline(config, camera, network=predictor.apply), variables)
+        runs[pair] = lambda run=run: run(frames)
+    timings = time_fns(runs, repeats)
+    rows = []
+    for pair in [("jax", d) for d in dtypes] + list(runtimes):
+        row = {"task": "pipeline", "impl": deploy_impl(pair[0]), "size": config.size, "batch": 1,
+               "dtype": pair[1], "runtime": pair[0], "frame_hw": [camera.height, camera.width]}
+        rows.append(_timed_row(row, timings[pair], 1) if pair in timings else {**row, "skipped": skipped[pair]})
+    return rows
+
+
+def _deploy_targets(rows: Sequence[dict]) -> list[dict]:
+    """At batch 1 where fsjax's runtimes were timed: the fastest fsjax row vs the fastest peer
+    (limit 1.0x), and fsjax's own JAX bfloat16 vs its JAX float32 (must be faster)."""
+    checks = []
+    timed = [r for r in rows if r["task"] == "inference" and r["batch"] == 1 and "median_ms" in r]
+    for size in sorted({r["size"] for r in timed if "runtime" in r and r["runtime"] != "jax"}):
+        case = [r for r in timed if r["size"] == size]
+        ours = [r for r in case if r["impl"].startswith("fsjax")]
+        theirs = [r for r in case if not r["impl"].startswith("fsjax")]
+        if ours and theirs:
+            best, peer = min(ours, key=lambda r: r["median_ms"]), min(theirs, key=lambda r: r["median_ms"])
+            ratio = best["median_ms"] / peer["median_ms"]
+            checks.append({"task": "inference (fastest)", "peer": f"{peer['impl']} {peer['dtype']}",
+                           "size": size, "batch": 1, "dtype": f"{best['impl']} {best['dtype']}",
+                           "ratio": ratio, "limit": 1.0, "met": ratio <= 1.0})
+        jax_rows = {r["dtype"]: r for r in case if r["impl"] == "fsjax"}
+        if {"float32", "bfloat16"} <= set(jax_rows):
+            ratio = jax_rows["bfloat16"]["median_ms"] / jax_rows["float32"]["median_ms"]
+            checks.append({"task": "inference (jax bf16/f32)", "peer": "fsjax float32", "size": size,
+                           "batch": 1, "dtype": "bfloat16", "ratio": ratio, "limit": 1.0, "met": ratio < 1.0})
+    return checks
+
+
 def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (1, 8),
               dtypes: Sequence[str] = ("float32", "bfloat16"), repeats: int = 10,
               train_size: int | None = 224, train_batch: int = 8, pipeline: bool = True,
               peers: Sequence[Peer] = (), max_pixels: int | None = None,
-              on_result: Callback | None = None) -> dict:
+              on_result: Callback | None = None, runtimes: Sequence[tuple[str, str]] = ()) -> dict:
     """The benchmark suite: inference at each size x batch x dtype, training throughput,
     border + projection, the full pipeline, and each peer on the same tasks.
 
@@ -302,12 +441,18 @@ def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (
         is in ``dtypes``, training peers at ``train_size``.
       max_pixels: skip grid points with ``batch * size**2`` above this (keeps big cases out).
       on_result: called with each row as it is measured.
+      runtimes: (runtime, precision) pairs of :mod:`fsjax.runtime` (e.g. :data:`DEPLOY`): at
+        batch 1 they are timed with fsjax's JAX rows and *all* inference peers in one
+        interleaved run (:func:`bench_deploy_case`), and the pipeline once per runtime.
     Returns:
       ``{"machine", "settings", "results": [row, ...], "targets": check_targets(rows)}``; a row has
       ``task, impl, size, batch, dtype`` and either ``median_ms, min_ms, compile_s, runs,
       per_s`` (and ``ratio`` on peer rows) or ``skipped`` (why).
     """
+    import tempfile
+
     rows: list[dict] = []
+    folder = tempfile.mkdtemp(prefix="fsjax-bench-")
 
     def record(row):
         rows.append(row)
@@ -317,10 +462,15 @@ def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (
 
     for size in sizes:
         variables = model_lib.init_variables(ModelConfig(size=size), jax.random.PRNGKey(0))
+        if runtimes and 1 in batches and (max_pixels is None or size * size <= max_pixels):
+            inference_peers = [p for p in peers if p.task == "inference"]
+            for row in bench_deploy_case(ModelConfig(size=size), variables, dtypes, runtimes, inference_peers,
+                                         repeats, folder):
+                record(row)
         for dtype in dtypes:
             config = ModelConfig(size=size, dtype=dtype)
             for batch in batches:
-                if max_pixels is not None and batch * size * size > max_pixels:
+                if (max_pixels is not None and batch * size * size > max_pixels) or (runtimes and batch == 1):
                     continue
                 case_peers = [p for p in peers if p.task == "inference" and p.dtype == dtype]
                 for row in bench_with_peers("inference", inference_runner(config, variables, batch), case_peers,
@@ -336,7 +486,11 @@ def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (
     if pipeline:
         config = ModelConfig(size=sizes[0])
         variables = model_lib.init_variables(config, jax.random.PRNGKey(0))
-        record(bench_pipeline(config, variables, 1, repeats))
+        if runtimes:
+            for row in bench_pipelines(config, variables, dtypes, runtimes, repeats, folder):
+                record(row)
+        else:
+            record(bench_pipeline(config, variables, 1, repeats))
         record(bench_border(config, 1, repeats))
     settings = {"repeats": repeats, "threads": os.cpu_count(),
                 "timing": "median of repeats after a first (compile) call; block_until_ready; "

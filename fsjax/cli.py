@@ -467,7 +467,7 @@ def cmd_bench(args) -> int:
     result = bench.run_suite(sizes=args.size, batches=args.batch, dtypes=args.dtype, repeats=args.repeats,
                              train_size=None if args.no_train else args.train_size,
                              train_batch=args.train_batch, pipeline=not args.no_pipeline, peers=peers,
-                             max_pixels=args.max_pixels,
+                             max_pixels=args.max_pixels, runtimes=() if args.no_runtimes else bench.DEPLOY,
                              on_result=lambda row: print(bench.format_row(row), file=out, flush=True))
     result["notes"] = notes
     for check in result["targets"]:
@@ -779,6 +779,8 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--no-train", action="store_true", help="skip training throughput")
     be.add_argument("--no-pipeline", action="store_true", help="skip the pipeline and border figures")
     be.add_argument("--no-peers", action="store_true", help="time fsjax only")
+    be.add_argument("--no-runtimes", action="store_true",
+                    help="skip fsjax on ONNX Runtime / OpenVINO (default: timed at batch 1 with JAX and the peers)")
     be.add_argument("--peers", nargs="+", metavar="NAME",
                     help="only these peers: torch-eager torch-compile torch-bf16-autocast onnxruntime")
     be.add_argument("--max-pixels", type=_positive, help="skip inference cases with batch*size^2 above this")

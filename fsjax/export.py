@@ -96,7 +96,11 @@ def lay_out(proto):
     import tempfile
 
     import onnx
-    import onnxruntime as ort
+    try:
+        import onnxruntime as ort
+    except ImportError as error:
+        raise FsjaxError(f"ONNX export needs onnxruntime to lay the graph out ({error}); install "
+                         f"it with pip install -e '.[export]'") from None
 
     with tempfile.TemporaryDirectory() as folder:
         options = ort.SessionOptions()

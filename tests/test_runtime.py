@@ -106,14 +106,17 @@ def test_export_is_cached_by_step_size_and_precision(checkpoint_dir):
     assert runtime.cache_path(checkpoint_dir, 8, 64, "int8").name == "freespacenet-step8-64-int8.onnx"
 
 
-def test_the_layout_leaves_transposes_only_at_the_graph_ends(checkpoint_dir):
+def test_the_cached_export_has_transposes_only_at_the_graph_ends(checkpoint_dir):
     require_module("jax2onnx")
     require_module("onnxruntime")
+    import onnx
+
     config, variables, _ = checkpoint.load_for_inference(checkpoint_dir)
-    raw = export.export_onnx(config, variables, layout=False)
-    laid = export.export_onnx(config, variables)
-    count = lambda proto: sum(node.op_type == "Transpose" for node in proto.graph.node)  # noqa: E731
-    assert count(raw) > 50 and count(laid) == 3  # image and aux in, logits out
+    path = runtime.cached_export(checkpoint_dir, config, variables, 7, "float32")
+    ops = [node.op_type for node in onnx.load(str(path)).graph.node]
+    # jax2onnx wraps each of the 57 convolutions in a Transpose pair; laid out, only the
+    # image and aux inputs and the logits output are transposed
+    assert ops.count("Conv") + ops.count("ConvTranspose") == 57 and ops.count("Transpose") == 3
 
 
 def test_infer_on_openvino_bfloat16_writes_what_jax_writes(tmp_path, checkpoint_dir, camvid_subset,

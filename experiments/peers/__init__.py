@@ -12,7 +12,7 @@ import importlib
 def load_peers(threads: int) -> tuple[list, list[str]]:
     """(peers, notes): every available peer, using ``threads`` threads; why others are missing."""
     peers, notes = [], []
-    for module in ("torch_freespace", "onnx_runtime"):
+    for module in ("torch_freespace", "onnx_runtime", "openvino_peer"):
         try:
             peers += importlib.import_module(f"{__name__}.{module}").peers(threads)
         except ImportError as error:
