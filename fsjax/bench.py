@@ -96,7 +96,7 @@ def machine_info() -> dict:
             flags = set(value.split())
             features = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in flags]
     versions = {"python": platform.python_version(), "numpy": np.__version__, "jax": jax.__version__}
-    for name in ("jaxlib", "flax", "torch", "onnxruntime", "jax2onnx"):
+    for name in ("jaxlib", "flax", "torch", "onnxruntime", "jax2onnx", "openvino"):
         try:
             versions[name] = __import__(name).__version__
         except Exception:  # absent optional packages are simply not listed
