@@ -264,7 +264,7 @@ def add_ratios(rows: Sequence[dict]) -> None:
             for r in rows if r["impl"] == "fsjax" and "median_ms" in r}
     for r in rows:
         key = (r["task"], r["size"], r["batch"], r["dtype"])
-        if r["impl"] != "fsjax" and "median_ms" in r and key in ours:
+        if not r["impl"].startswith("fsjax") and "median_ms" in r and key in ours:
             r["ratio"] = ours[key] / r["median_ms"]
 
 

@@ -16,7 +16,12 @@ same way whichever runtime computes the logits.
   :func:`fsjax.export.quantize_onnx` (both runtimes run it).
 
 :func:`add_runtime_arguments` and :func:`predictor_from_args` give every command (infer, eval,
-bench, the ROS 2 node) the same ``--runtime`` / ``--precision`` flags.
+bench, the ROS 2 node) the same ``--runtime`` / ``--precision`` flags::
+
+    add_runtime_arguments(parser)                       # building the parser
+    config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
+    predictor = predictor_from_args(args, config, variables, meta)
+    run = pipeline.freeze(pipeline.make_pipeline(config, camera, network=predictor.apply), variables)
 """
 
 from __future__ import annotations
@@ -226,9 +231,9 @@ def add_runtime_arguments(parser) -> None:
     group.add_argument("--runtime", default="jax", choices=RUNTIMES,
                        help="jax (XLA, default), onnxruntime or openvino (the ONNX export, "
                             f"cached next to the checkpoint; needs {INSTALL})")
-    group.add_argument("--precision", default="float32", choices=PRECISIONS,
-                       help="float32 (default), bfloat16 (jax, openvino) or int8 (calibrated; "
-                            "openvino, onnxruntime)")
+    group.add_argument("--precision", default=None, choices=PRECISIONS,
+                       help="float32, bfloat16 (jax, openvino) or int8 (calibrated; openvino, "
+                            "onnxruntime); default: the checkpoint's dtype on jax, else float32")
     group.add_argument("--calibration", metavar="SPEC", default=None,
                        help="int8: dataset spec of the frames to calibrate on (e.g. camvid:DIR), "
                             "used when the checkpoint has no int8 export cached yet")
@@ -242,8 +247,9 @@ def predictor_from_args(args, config: ModelConfig, variables: Any, meta: dict | 
                         log: Callable[[str], None] | None = None) -> Predictor:
     """The predictor the parsed :func:`add_runtime_arguments` flags ask for."""
     step = int((meta or {}).get("step", 0))
+    precision = args.precision or (config.dtype if args.runtime == "jax" else "float32")
     cache = getattr(args, "export_cache", None)
-    return build_predictor(args.runtime, args.precision, config, variables,
+    return build_predictor(args.runtime, precision, config, variables,
                            Path(args.checkpoint) if getattr(args, "checkpoint", None) else None,
                            step, getattr(args, "calibration", None),
                            Path(cache) if cache else None,
