@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from fsjax.errors import FsjaxError
+from fsjax.runtime import add_runtime_arguments
 
 
 def _model_config_from_args(args, size: int):
@@ -90,20 +91,29 @@ def cmd_eval(args) -> int:
     """Evaluate a checkpoint on a dataset split at the labels' native resolution."""
     from fsjax import checkpoint, evaluate
     from fsjax.data.spec import load_dataset
+    from fsjax import runtime
     from fsjax.model import FreespaceNet
 
     model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
     dataset = load_dataset(args.data, args.split)
+    predictor = runtime.predictor_from_args(args, model_config, variables, meta, log=_note)
     from tqdm import tqdm
-    metrics = evaluate.evaluate(FreespaceNet(model_config), variables, dataset.frames, dataset.labels,
+    net = FreespaceNet(model_config)
+    metrics = evaluate.evaluate(net, variables, dataset.frames, dataset.labels,
                                 batch_size=args.batch_size,
-                                progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)))
+                                progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)),
+                                confusion_fn=evaluate.make_confusion_fn(net, predictor.apply))
+    metrics.update(runtime=predictor.runtime, precision=predictor.precision)
     if args.json:
         print(json.dumps(metrics))
     else:
         for key, value in metrics.items():
             print(f"{key:>15}  {value:.4f}" if isinstance(value, float) else f"{key:>15}  {value}")
     return 0
+
+
+def _note(message: str) -> None:
+    print(f"fsjax: {message}", file=sys.stderr)
 
 
 def cmd_infer(args) -> int:
@@ -142,7 +152,7 @@ def cmd_bench(args) -> int:
     result = bench.run_suite(sizes=args.size, batches=args.batch, dtypes=args.dtype, repeats=args.repeats,
                              train_size=None if args.no_train else args.train_size,
                              train_batch=args.train_batch, pipeline=not args.no_pipeline, peers=peers,
-                             max_pixels=args.max_pixels,
+                             max_pixels=args.max_pixels, runtimes=() if args.no_runtimes else bench.DEPLOY,
                              on_result=lambda row: print(bench.format_row(row), file=out, flush=True))
     result["notes"] = notes
     for check in result["targets"]:
@@ -164,7 +174,8 @@ def cmd_export(args) -> int:
     if args.dtype:
         config = dataclasses.replace(config, dtype=args.dtype)
     summary = export.export(config, variables, args.format, Path(args.out), batch=args.batch,
-                            relu6_as_relu=args.relu6_as_relu)
+                            relu6_as_relu=args.relu6_as_relu, precision=args.precision,
+                            calibration=args.calibration)
     print(json.dumps(summary))
     return 0
 
@@ -302,6 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--split", default="val", choices=("train", "val", "test"), help="split (default val)")
     ev.add_argument("--batch-size", type=_positive, default=8, help="frames per batch (default 8)")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
+    add_runtime_arguments(ev)
     ev.set_defaults(run=cmd_eval)
     inf = commands.add_parser("infer", help="run a checkpoint on images, a video or a camera: "
                               "overlays, bird's-eye plot, PCD, rosbag2, fps")
@@ -332,6 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="shrink frames whose longer side exceeds this on read (default 2048)")
     inf.add_argument("--blur-scale", type=float, default=1.0,
                      help="point intensity = blur factor x this (default 1)")
+    add_runtime_arguments(inf)
     inf.set_defaults(run=cmd_infer)
     be = commands.add_parser("bench", help="latency and throughput, with PyTorch / ONNX Runtime peers")
     be.add_argument("--size", type=_size, nargs="+", default=[224, 512, 768],
@@ -345,6 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--no-train", action="store_true", help="skip training throughput")
     be.add_argument("--no-pipeline", action="store_true", help="skip the pipeline and border figures")
     be.add_argument("--no-peers", action="store_true", help="time fsjax only")
+    be.add_argument("--no-runtimes", action="store_true",
+                    help="skip fsjax on ONNX Runtime / OpenVINO (default: timed at batch 1 with JAX and the peers)")
     be.add_argument("--peers", nargs="+", metavar="NAME",
                     help="only these peers: torch-eager torch-compile torch-bf16-autocast onnxruntime")
     be.add_argument("--max-pixels", type=_positive, help="skip inference cases with batch*size^2 above this")
@@ -359,6 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--dtype", choices=("float32", "bfloat16"), help="compute dtype (default: the checkpoint's)")
     ex.add_argument("--relu6-as-relu", action="store_true",
                     help="write ReLU6 as relu(x) - relu(x - 6) (the paper's TensorRT rewrite)")
+    ex.add_argument("--precision", choices=("float32", "int8"), default="float32",
+                    help="int8: calibrated QDQ graph (ONNX; needs --calibration)")
+    ex.add_argument("--calibration", metavar="SPEC", help="int8: dataset spec of calibration frames")
     ex.set_defaults(run=cmd_export)
 
     en = commands.add_parser("eval-nav", help="navigation accuracy of border methods on synthetic scenes")

@@ -39,6 +39,12 @@ class InferOptions:
     max_frames: int | None = None
     max_side: int = 2048
     blur_scale: float = 1.0
+    # where the network runs (fsjax.runtime.add_runtime_arguments): jax | onnxruntime | openvino
+    runtime: str = "jax"
+    precision: str | None = None  # float32 | bfloat16 | int8; default: the checkpoint's dtype
+    calibration: str | None = None  # int8: dataset spec of the calibration frames
+    export_cache: str | None = None
+    runtime_threads: int | None = None
 
 
 def _batches(stream, batch_size: int):
@@ -66,11 +72,13 @@ def run(options: InferOptions) -> dict:
     import numpy as np
     from tqdm import tqdm
 
-    from fsjax import calibration, checkpoint, frames as frames_lib, pipeline
+    from fsjax import calibration, checkpoint, frames as frames_lib, pipeline, runtime
     from fsjax.outputs import InferWriters
     from fsjax.ros.messages import points_to_scan
 
-    model_config, variables, _ = checkpoint.load_for_inference(Path(options.checkpoint))
+    model_config, variables, meta = checkpoint.load_for_inference(Path(options.checkpoint))
+    predictor = runtime.predictor_from_args(options, model_config, variables, meta,
+                                            log=lambda line: print(f"fsjax: {line}", file=sys.stderr))
     kind, stream = frames_lib.open_frames(options.input, max_side=options.max_side,
                                           max_frames=options.max_frames)
     first = next(stream, None)
@@ -85,7 +93,8 @@ def run(options: InferOptions) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     InferWriters.check_new(out, options.bag)
     run = pipeline.freeze(pipeline.make_pipeline(model_config, camera, options.border,
-                                                 options.points, options.blur_scale), variables)
+                                                 options.points, options.blur_scale,
+                                                 network=predictor.apply), variables)
     total = options.max_frames  # video, camera: length unknown
     if kind in ("image", "folder"):
         count = 1 if kind == "image" else len(frames_lib.image_files(options.input))
@@ -128,7 +137,7 @@ def run(options: InferOptions) -> dict:
     fps = frames_done / pipeline_s if pipeline_s > 0 else float("nan")
     line = (f"fsjax infer: {frames_done} frames, {fps:.1f} fps (pipeline only, batch "
             f"{options.batch_size}, {width}x{height} -> {model_config.size}, on "
-            f"{jax.devices()[0].platform}; compile {compile_s:.1f} s), "
+            f"{jax.devices()[0].platform}, network on {predictor.name}; compile {compile_s:.1f} s), "
             f"{writers.counts['points']} points; {writers.where()}")
     return {"frames": frames_done, "fps": fps, "points": writers.counts["points"],
             "compile_s": compile_s, "outputs": writers.where(), "line": line}

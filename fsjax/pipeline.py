@@ -78,11 +78,11 @@ def _check_options(method: str, n_points: int, blur_scale: float) -> None:
 
 def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_points: int,
             blur_scale: float, keep: float, frames_undistorted: bool,
-            max_range_px: float | None) -> tuple[Callable, Callable]:
+            max_range_px: float | None, apply: Callable | None = None) -> tuple[Callable, Callable]:
     """The pipeline's two stages: ``network(variables, frames (B,H,W,3)) -> free (B,S,S) bool``
     on a whole batch, and ``navigate(free (S,S), frame (H,W,3)) -> PipelineOutput`` per frame."""
     _check_options(method, n_points, blur_scale)
-    model = FreespaceNet(model_config)
+    apply = apply or FreespaceNet(model_config).apply
     size = model_config.size
 
     def network(variables, frames):
@@ -93,7 +93,7 @@ def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_poin
                              f"camera is calibrated for {camera.width}x{camera.height}; use "
                              f"CameraConfig.scaled_to")
         image, aux = preprocess.preprocess(frames.astype(jnp.uint8), size, keep)
-        return freespace_map(model.apply(variables, image, aux if model_config.aux else None)) != 0
+        return freespace_map(apply(variables, image, aux if model_config.aux else None)) != 0
 
     def navigate(free, frame) -> PipelineOutput:
         found = border_lib.border_points(free, method, n_points, max_range_px=max_range_px)
@@ -110,7 +110,7 @@ def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_poin
 def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
                   keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
-                  max_range_px: float | None = None) -> Callable:
+                  max_range_px: float | None = None, network: Callable | None = None) -> Callable:
     """The single-frame pipeline ``(variables, frame (H, W, 3) uint8) -> PipelineOutput``.
 
     Pure and not jitted. All arguments here are static. To run many frames, use
@@ -126,9 +126,12 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
       frames_undistorted: True when frames were undistorted (same K) before this function or
         the camera has no distortion; False to undistort the border pixels here.
       max_range_px: polar/vertical no-return range in model pixels (see fsjax.border).
+      network: ``(variables, image, aux) -> logits``, where the network runs (default
+        ``FreespaceNet(model_config).apply``; a :class:`fsjax.runtime.Predictor`'s ``apply``
+        runs it on another runtime or precision, the rest of the pipeline unchanged).
     """
     network, navigate = _stages(model_config, camera, method, n_points, blur_scale, keep,
-                                frames_undistorted, max_range_px)
+                                frames_undistorted, max_range_px, network)
 
     def frame_fn(variables, frame) -> PipelineOutput:
         if frame.ndim != 3 or frame.shape[-1] != 3:
@@ -141,7 +144,7 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
 def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
                   keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
-                  max_range_px: float | None = None) -> Callable:
+                  max_range_px: float | None = None, network: Callable | None = None) -> Callable:
     """The batched pipeline, jitted: ``(variables, frames (B, H, W, 3) uint8) -> PipelineOutput``
     with a leading ``B`` axis on every field (see :class:`PipelineOutput`); arguments as
     :func:`make_frame_fn`.
@@ -152,7 +155,7 @@ def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str =
     returned function has ``.lower`` for ahead-of-time compilation.
     """
     network, navigate = _stages(model_config, camera, method, n_points, blur_scale, keep,
-                                frames_undistorted, max_range_px)
+                                frames_undistorted, max_range_px, network)
     return jax.jit(lambda variables, frames: jax.vmap(navigate)(network(variables, frames), frames))
 
 

@@ -14,7 +14,7 @@ def load_peers(threads: int, wanted=None) -> tuple[list, list[str]]:
     """(peers, notes): every available peer (only those named in ``wanted`` if given), using
     ``threads`` threads; why others are missing."""
     peers, notes = [], []
-    for module in ("torch_freespace", "onnx_runtime"):
+    for module in ("torch_freespace", "onnx_runtime", "openvino_peer"):
         try:
             peers += importlib.import_module(f"{__name__}.{module}").peers(threads)
         except ImportError as error:
