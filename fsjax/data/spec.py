@@ -3,6 +3,10 @@
 * ``folder:PATH`` - ``PATH/images`` + ``PATH/masks`` (see :mod:`fsjax.data.folder`).
 * ``camvid:PATH`` - SegNet-layout CamVid, free space = Road; ``camvid:PATH?free=3,4`` lists
   the free classes (here Road and Pavement).
+* ``?holdout=PREFIX[,PREFIX]`` (``camvid:`` and ``folder:``) - leave whole groups of frames
+  out (:mod:`fsjax.data.holdout`): train = the train frames whose names start with none of the
+  prefixes, val = every train or val frame whose name starts with one (CamVid:
+  ``camvid:PATH?holdout=0016E5`` validates on a sequence the model never saw). No test split.
 * ``synthetic`` - procedural scenes rendered on the fly (:mod:`fsjax.data.synthetic`);
   ``synthetic:?seed=1&n=200&width=480&height=360&blur=1``: ``n`` frames per split (default
   64 train, 16 val/test), each split drawn from its own seeds; ``blur=1`` adds motion blur,
@@ -14,8 +18,10 @@ Options follow a ``?`` as ``key=value`` pairs joined by ``&``. A new scheme is o
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Callable, Mapping
 
+from fsjax.data import holdout
 from fsjax.data.camvid import load_camvid
 from fsjax.data.dataset import SPLITS, Dataset
 from fsjax.data.folder import load_folder
@@ -23,12 +29,21 @@ from fsjax.errors import FsjaxError
 
 
 def _folder(location: str, options: Mapping[str, str], split: str) -> Dataset:
-    _check_options("folder", options, ())
-    return load_folder(_required_path("folder", location), split)
+    _check_options("folder", options, ("holdout",))
+    root = _required_path("folder", location)
+    if "holdout" not in options:
+        return load_folder(root, split)
+    prefixes = holdout.parse_prefixes("folder", options["holdout"])
+    if split == "test":
+        return holdout.leave_out("folder", prefixes, split, None)
+    train = load_folder(root, "train")
+    has_val = (Path(root).expanduser() / "val").is_dir()
+    return holdout.leave_out("folder", prefixes, split, train,
+                             load_folder(root, "val") if has_val else None)
 
 
 def _camvid(location: str, options: Mapping[str, str], split: str) -> Dataset:
-    _check_options("camvid", options, ("free",))
+    _check_options("camvid", options, ("free", "holdout"))
     free = (3,)
     if "free" in options:
         try:
@@ -36,7 +51,15 @@ def _camvid(location: str, options: Mapping[str, str], split: str) -> Dataset:
         except ValueError:
             raise FsjaxError(f"camvid: option 'free={options['free']}' must be comma-separated "
                              f"class indices, e.g. free=3,4") from None
-    return load_camvid(_required_path("camvid", location), split, free)
+    root = _required_path("camvid", location)
+    if "holdout" not in options:
+        return load_camvid(root, split, free)
+    prefixes = holdout.parse_prefixes("camvid", options["holdout"])
+    if split == "test":  # refused before anything is read: CamVid's test split stays unseen
+        return holdout.leave_out("camvid", prefixes, split, None)
+    train = load_camvid(root, "train", free)
+    return holdout.leave_out("camvid", prefixes, split, train,
+                             load_camvid(root, "val", free))
 
 
 def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset:
@@ -70,7 +93,7 @@ LOADERS: dict[str, Callable[[str, Mapping[str, str], str], Dataset]] = {
     "camvid": _camvid,
     "synthetic": _synthetic,
 }
-USAGE = "folder:PATH, camvid:PATH[?free=3,4], synthetic[:?seed=S&n=N&width=W&height=H]"
+USAGE = "folder:PATH[?holdout=P], camvid:PATH[?free=3,4&holdout=P], synthetic[:?seed=S&n=N&width=W&height=H]"
 
 
 def load_dataset(spec: str, split: str = "train") -> Dataset:
