@@ -181,11 +181,12 @@ def local_target(folder: Path, step: int) -> Any:
     return jax.tree_util.tree_map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=device), tree)
 
 
-def load_for_inference(directory: Path) -> tuple[ModelConfig, dict, dict]:
+def load_for_inference(directory: Path, ema: bool = True) -> tuple[ModelConfig, dict, dict]:
     """``--checkpoint DIR`` -> (model config, ``{'params','batch_stats'}`` variables, meta).
 
     DIR is a training output folder (its ``best/`` is preferred, then ``checkpoints/``) or
-    one of those folders itself.
+    one of those folders itself. A run trained with a weight EMA (``TrainConfig.ema``) gives
+    its EMA weights unless ``ema=False``; ``meta['weights']`` says which ("ema" / "trained").
     """
     folder, _ = _find(directory)
     mngr = manager(folder, keep=1_000_000, read_only=True)
@@ -200,7 +201,10 @@ def load_for_inference(directory: Path) -> tuple[ModelConfig, dict, dict]:
     except Exception as error:  # orbax raises many types for damaged folders
         raise _damaged(folder / str(step), error) from error
     state = restored["state"]
-    variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
+    use_ema = ema and "ema" in state
+    weights = state["ema"] if use_ema else state
+    meta["weights"] = "ema" if use_ema else "trained"
+    variables = {"params": weights["params"], "batch_stats": weights["batch_stats"]}
     variables = jax.tree_util.tree_map(np.asarray, variables)
     return model_config, variables, meta
 

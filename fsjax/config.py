@@ -253,7 +253,8 @@ class CameraConfig:
 
 # --------------------------------------------------------------------------- training
 
-LOSSES = ("bce", "softmax_ce")
+LOSSES = ("bce", "softmax_ce", "lovasz", "ce_lovasz")
+BN_INITS = ("identity", "data")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -269,12 +270,27 @@ class TrainConfig:
       batch_size: per step, over all devices (paper: 16).
       learning_rate: initial Adam learning rate (paper: 0.0006).
       poly_power: exponent of the poly decay (paper: 0.9).
-      loss: "bce" (the paper's binary cross-entropy of softmax vs one-hot) or "softmax_ce".
+      loss: "bce" (the paper's binary cross-entropy of softmax vs one-hot), "softmax_ce",
+        "lovasz" (Lovasz-softmax of the free class: a convex surrogate of 1 - freespace IoU) or
+        "ce_lovasz" (softmax_ce + lovasz). Void is ignored by all.
       seed: drives initialisation, batch order and augmentation.
       augment: apply the paper's augmentation on device.
       checkpoint_every: save every N steps (0: at the end of every epoch).
       keep: how many recent checkpoints to keep (the best by val mIoU is kept apart).
       eval_every: evaluate on the validation set every N epochs (0: never).
+      ema: decay of an exponential moving average of the weights (params and batch-norm
+        statistics) used for validation, ``best/`` and inference; 0 = off. A decay d averages
+        over about 1 / (1 - d) steps: 0.99 ~ the last 100 steps (two epochs of the README's
+        46-step epochs, a sensible choice for a 552-step run), 0.999 ~ 1000 steps (longer runs).
+        Early on the decay is min(d, (1 + step) / (10 + step)), so a short run's average is
+        not dominated by the initial weights.
+      bn_init: "identity" (the batch-norm layers as loaded: the TFLite backbone's are folded,
+        mean 0, var 1, so train-mode batch statistics change the pretrained function at step 0)
+        or "data" (before training, estimate each backbone batch-norm layer's input mean/var on
+        a few batches and rescale the layer so that train mode computes what the loaded network
+        computed; :func:`fsjax.train.data_bn_init`). Ignored when resuming.
+      warmup_steps: linear learning-rate warm-up over the first N steps (0: none), multiplying
+        the poly schedule.
     """
 
     epochs: int = 1000
@@ -288,12 +304,20 @@ class TrainConfig:
     checkpoint_every: int = 0
     keep: int = 3
     eval_every: int = 1
+    ema: float = 0.0
+    bn_init: str = "identity"
+    warmup_steps: int = 0
 
     def __post_init__(self):
+        if not 0.0 <= self.ema < 1.0:
+            raise FsjaxError(f"train config: field 'ema' must be in [0, 1) (0 = off), got {self.ema}")
+        if self.bn_init not in BN_INITS:
+            raise FsjaxError(f"train config: field 'bn_init' must be one of {', '.join(BN_INITS)}, "
+                             f"got {self.bn_init!r}")
         for name in ("epochs", "samples_per_epoch", "batch_size", "keep"):
             if getattr(self, name) < 1:
                 raise FsjaxError(f"train config: field '{name}' must be at least 1, got {getattr(self, name)}")
-        for name in ("checkpoint_every", "eval_every"):
+        for name in ("checkpoint_every", "eval_every", "warmup_steps"):
             if getattr(self, name) < 0:
                 raise FsjaxError(f"train config: field '{name}' must be 0 or more, got {getattr(self, name)}")
         if not self.learning_rate > 0:

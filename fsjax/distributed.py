@@ -205,7 +205,7 @@ def to_global(array: np.ndarray, sharding: NamedSharding) -> jax.Array:
 def make_confusion_fn(model, mesh: Mesh, variable_shardings: Any) -> Callable:
     """Like :func:`fsjax.evaluate.make_confusion_fn`, sharded over the batch.
 
-    ``(variables, frames (B,H,W,3) uint8 host, labels (B,H,W) uint8 host) -> (2,2) int32``
+    ``(variables, frames (B,H,W,3) uint8 host, labels (B,H,W) uint8 host) -> (2,2,2) int32``
     counts (replicated); B must be a multiple of the device count.
     """
     from fsjax import evaluate  # evaluate sits above this module in the data flow
@@ -214,7 +214,7 @@ def make_confusion_fn(model, mesh: Mesh, variable_shardings: Any) -> Callable:
     batch = batch_sharding(mesh)
 
     def confusion(variables, frames, labels):
-        return evaluate.confusion_matrix(predict(variables, frames), labels)
+        return evaluate.region_confusion(predict(variables, frames), labels)
 
     jitted = jax.jit(confusion, in_shardings=(variable_shardings, batch, batch),
                      out_shardings=replicated(mesh))

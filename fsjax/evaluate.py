@@ -1,5 +1,10 @@
 """Freespace metrics: confusion matrix, per-class IoU, mIoU (the paper's metric), accuracy,
-precision and recall — and the jitted evaluation of a model on whole frames.
+precision and recall, the safety-weighted false-free rates — and the jitted evaluation of a
+model on whole frames.
+
+False-free rate: obstacle pixels predicted free / obstacle pixels, over the whole frame
+(``false_free``) and over its bottom third (``false_free_bottom``, rows from ``H - H // 3``:
+the ground closest to the robot, where a false free means driving into something).
 
 Class 0 is obstacle / not free, class 1 is free space; label 255 is ignored (void).
 Predictions are scored at the label's native resolution: the model's SxS output is mapped
@@ -14,11 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fsjax import preprocess
+from fsjax import tta as tta_lib
 from fsjax.model import FreespaceNet
 
 IGNORE = 255
 METRIC_NAMES = ("miou", "iou_free", "iou_obstacle", "pixel_acc", "precision_free", "recall_free")
+SAFETY_NAMES = ("false_free", "false_free_bottom")  # error rates: 0 is perfect
 
 
 def confusion_matrix(prediction: jax.Array, label: jax.Array) -> jax.Array:
@@ -35,13 +41,27 @@ def confusion_matrix(prediction: jax.Array, label: jax.Array) -> jax.Array:
     return counts[:4].reshape(2, 2).astype(jnp.int32)
 
 
+def region_confusion(prediction: jax.Array, label: jax.Array) -> jax.Array:
+    """``(2, 2, 2)`` int32: the :func:`confusion_matrix` of the whole ``(…, H, W)`` frame, and
+    of its bottom third (rows ``H - H // 3`` on)."""
+    bottom = label.shape[-2] - label.shape[-2] // 3
+    return jnp.stack([confusion_matrix(prediction, label),
+                      confusion_matrix(prediction[..., bottom:, :], label[..., bottom:, :])])
+
+
 def metrics_from_confusion(matrix) -> dict:
-    """Metrics from a ``(2, 2)`` confusion matrix, as Python floats.
+    """Metrics from a ``(2, 2)`` confusion matrix, as Python floats; from a ``(2, 2, 2)``
+    :func:`region_confusion` also ``false_free_bottom``.
 
     IoU of a class with no true and no predicted pixels is 1.0 (nothing to get wrong);
-    precision/recall with an empty denominator likewise.
+    precision/recall with an empty denominator likewise; a false-free rate with no obstacle
+    pixels is 0.0.
     """
     m = np.asarray(matrix, np.float64)
+    if m.ndim == 3:
+        result = metrics_from_confusion(m[0])
+        result["false_free_bottom"] = _false_free(m[1])
+        return result
     tn, fp, fn, tp = m[0, 0], m[0, 1], m[1, 0], m[1, 1]
 
     def ratio(num, den):
@@ -51,7 +71,12 @@ def metrics_from_confusion(matrix) -> dict:
     iou_obstacle = ratio(tn, tn + fn + fp)
     return {"miou": (iou_free + iou_obstacle) / 2, "iou_free": iou_free, "iou_obstacle": iou_obstacle,
             "pixel_acc": ratio(tn + tp, m.sum()), "precision_free": ratio(tp, tp + fp),
-            "recall_free": ratio(tp, tp + fn)}
+            "recall_free": ratio(tp, tp + fn), "false_free": _false_free(m)}
+
+
+def _false_free(m: np.ndarray) -> float:
+    obstacle = m[0, 0] + m[0, 1]
+    return float(m[0, 1] / obstacle) if obstacle > 0 else 0.0
 
 
 def logits_to_frame(logits: jax.Array, frame_hw: tuple[int, int], crop_keep: float = 2 / 3) -> jax.Array:
@@ -67,40 +92,42 @@ def logits_to_frame(logits: jax.Array, frame_hw: tuple[int, int], crop_keep: flo
     return jnp.pad(free, ((0, 0), (height - kept, 0), (0, 0)))
 
 
-def make_predict_fn(model: FreespaceNet) -> Callable:
-    """Jitted ``(variables, frames (B,H,W,3) uint8) -> (B,H,W) uint8`` freespace maps."""
-    config = model.config
+def make_predict_fn(model: FreespaceNet, tta: str = "none") -> Callable:
+    """Jitted ``(variables, frames (B,H,W,3) uint8) -> (B,H,W) uint8`` freespace maps;
+    ``tta="flip"`` averages with the mirrored frame (:mod:`fsjax.tta`)."""
+    tta_lib.check_tta(tta)
 
     @jax.jit
     def predict(variables, frames):
-        image, aux = preprocess.preprocess(frames, config.size)
-        logits = model.apply(variables, image, aux if config.aux else None)
+        logits = tta_lib.frame_logits(model, variables, frames, tta)
         return logits_to_frame(logits, frames.shape[1:3])
 
     return predict
 
 
-def make_confusion_fn(model: FreespaceNet) -> Callable:
-    """Jitted ``(variables, frames uint8 (B,H,W,3), labels uint8 (B,H,W)) -> (2,2)`` counts."""
-    predict = make_predict_fn(model)
+def make_confusion_fn(model: FreespaceNet, tta: str = "none") -> Callable:
+    """Jitted ``(variables, frames uint8 (B,H,W,3), labels uint8 (B,H,W)) -> (2,2,2)``
+    :func:`region_confusion` counts."""
+    predict = make_predict_fn(model, tta)
 
     @jax.jit
     def confusion(variables, frames, labels):
-        return confusion_matrix(predict(variables, frames), labels)
+        return region_confusion(predict(variables, frames), labels)
 
     return confusion
 
 
 def evaluate(model: FreespaceNet, variables, frames: np.ndarray, labels: np.ndarray,
              batch_size: int = 8, progress: Callable[[Iterable], Iterable] | None = None,
-             confusion_fn: Callable | None = None) -> dict:
+             confusion_fn: Callable | None = None, tta: str = "none") -> dict:
     """Metrics of ``model`` on whole frames ``(N,H,W,3) uint8`` with labels ``(N,H,W)`` uint8.
 
     The last partial batch is padded with ignored labels so only one shape is compiled.
-    Returns the :data:`METRIC_NAMES` metrics plus ``n_images``.
+    Returns the :data:`METRIC_NAMES` metrics, the :data:`SAFETY_NAMES` rates and ``n_images``.
+    ``tta`` is used when no ``confusion_fn`` is given.
     """
-    confusion_fn = confusion_fn or make_confusion_fn(model)
-    total = np.zeros((2, 2), np.int64)
+    confusion_fn = confusion_fn or make_confusion_fn(model, tta)
+    total = np.zeros((2, 2, 2), np.int64)
     starts = range(0, len(frames), batch_size)
     for start in (progress(starts) if progress else starts):
         batch_frames = frames[start:start + batch_size]

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from fsjax import border as border_lib
-from fsjax import geometry, preprocess
+from fsjax import geometry, preprocess, tta as tta_lib
 from fsjax.config import DISTORTION_COEFFICIENTS, CameraConfig, ModelConfig
 from fsjax.errors import FsjaxError
 from fsjax.model import FreespaceNet, freespace_map
@@ -79,7 +79,7 @@ def _check_options(method: str, n_points: int, blur_scale: float) -> None:
 def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
                   keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
-                  max_range_px: float | None = None) -> Callable:
+                  max_range_px: float | None = None, tta: str = "none") -> Callable:
     """The single-frame pipeline ``(variables, frame (H, W, 3) uint8) -> PipelineOutput``.
 
     Pure and not jitted (``jax.jit`` or ``jax.vmap`` it). All arguments here are static.
@@ -94,8 +94,10 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
       frames_undistorted: True when frames were undistorted (same K) before this function or
         the camera has no distortion; False to undistort the border pixels here.
       max_range_px: polar/vertical no-return range in model pixels (see fsjax.border).
+      tta: "none" or "flip" (average with the mirrored frame, :mod:`fsjax.tta`; 2x the network).
     """
     _check_options(method, n_points, blur_scale)
+    tta_lib.check_tta(tta)
     model = FreespaceNet(model_config)
     size = model_config.size
 
@@ -107,8 +109,7 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
                              f"camera is calibrated for {camera.width}x{camera.height}; use "
                              f"CameraConfig.scaled_to")
         frame = frame.astype(jnp.uint8)
-        image, aux = preprocess.preprocess(frame[None], size, keep)
-        logits = model.apply(variables, image, aux if model_config.aux else None)
+        logits = tta_lib.frame_logits(model, variables, frame[None], tta, keep)
         free = freespace_map(logits)[0] != 0
         found = border_lib.border_points(free, method, n_points, max_range_px=max_range_px)
         points, point_valid = geometry.model_pixels_to_ground(
@@ -124,7 +125,7 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
 def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
                   keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
-                  max_range_px: float | None = None) -> Callable:
+                  max_range_px: float | None = None, tta: str = "none") -> Callable:
     """The batched pipeline, jitted: ``(variables, frames (B, H, W, 3) uint8) -> PipelineOutput``
     with a leading ``B`` axis on every field (see :class:`PipelineOutput`).
 
@@ -133,7 +134,7 @@ def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str =
     compilation.
     """
     frame_fn = make_frame_fn(model_config, camera, method, n_points, blur_scale, keep,
-                             frames_undistorted, max_range_px)
+                             frames_undistorted, max_range_px, tta)
     return jax.jit(jax.vmap(frame_fn, in_axes=(None, 0)))
 
 

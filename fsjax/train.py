@@ -15,6 +15,8 @@ from typing import Any, Callable, Iterator
 
 import jax
 import jax.numpy as jnp
+import flax
+import flax.linen as nn
 import numpy as np
 import optax
 from flax.training import train_state
@@ -30,9 +32,24 @@ KERAS_EPSILON = 1e-7  # Keras clips probabilities to [eps, 1 - eps] in binary_cr
 
 
 class TrainState(train_state.TrainState):
-    """Flax's TrainState plus the batch-norm statistics."""
+    """Flax's TrainState plus the batch-norm statistics, and the weight EMA when
+    ``TrainConfig.ema`` is on (``{'params', 'batch_stats'}``, else None)."""
 
     batch_stats: Any = None
+    ema: Any = None
+
+
+def ema_decay(decay: float, step) -> jax.Array:
+    """The EMA decay at ``step``: ``min(decay, (1 + step) / (10 + step))`` (see TrainConfig.ema)."""
+    step = jnp.asarray(step, jnp.float32)
+    return jnp.minimum(decay, (1.0 + step) / (10.0 + step))
+
+
+def eval_variables(state: TrainState) -> dict:
+    """The weights to validate and infer with: the EMA when kept, else the trained ones."""
+    if state.ema is not None:
+        return state.ema
+    return {"params": state.params, "batch_stats": state.batch_stats}
 
 
 def poly_schedule(config: TrainConfig) -> optax.Schedule:
@@ -44,7 +61,10 @@ def poly_schedule(config: TrainConfig) -> optax.Schedule:
 
     def schedule(step):
         epoch = jnp.minimum(step // steps_per_epoch, epochs)
-        return config.learning_rate * ((epochs - epoch) / epochs) ** config.poly_power
+        lr = config.learning_rate * ((epochs - epoch) / epochs) ** config.poly_power
+        if config.warmup_steps:  # linear warm-up: step k gets (k + 1) / warmup_steps of it
+            lr = lr * jnp.minimum(1.0, (step + 1) / config.warmup_steps)
+        return lr
 
     return schedule
 
@@ -57,8 +77,14 @@ def segmentation_loss(logits: jax.Array, labels: jax.Array, kind: str = "bce") -
       labels: ``(B, H, W)`` uint8 in {0, 1, 255}.
       kind: "bce" — the paper's binary cross-entropy between the softmax output and the
         one-hot mask, averaged over the two channels, probabilities clipped as Keras does;
-        "softmax_ce" — the categorical cross-entropy of the logits.
+        "softmax_ce" — the categorical cross-entropy of the logits; "lovasz" —
+        :func:`lovasz_free` (over the whole batch); "ce_lovasz" — their sum.
     """
+    if kind in ("lovasz", "ce_lovasz"):
+        lovasz = lovasz_free(logits, labels)
+        if kind == "lovasz":
+            return lovasz
+        return lovasz + segmentation_loss(logits, labels, "softmax_ce")
     valid = labels != IGNORE
     target = jnp.where(valid, labels, 0).astype(jnp.int32)
     one_hot = jax.nn.one_hot(target, 2, dtype=jnp.float32)
@@ -68,9 +94,37 @@ def segmentation_loss(logits: jax.Array, labels: jax.Array, kind: str = "bce") -
     elif kind == "softmax_ce":
         per_pixel = optax.softmax_cross_entropy(logits, one_hot)
     else:
-        raise FsjaxError(f"train config: field 'loss' must be bce or softmax_ce, got {kind!r}")
+        raise FsjaxError(f"train config: field 'loss' must be one of bce, softmax_ce, lovasz, "
+                         f"ce_lovasz, got {kind!r}")
     weights = valid.astype(jnp.float32)
     return jnp.sum(per_pixel * weights) / jnp.maximum(jnp.sum(weights), 1.0)
+
+
+def lovasz_free(logits: jax.Array, labels: jax.Array) -> jax.Array:
+    """Lovasz-softmax loss of the free class (Berman et al. 2018), void (255) ignored.
+
+    The Lovasz extension of the Jaccard loss ``1 - IoU_free`` evaluated at the pixel errors
+    ``|[label = free] - p_free|``: sort the errors in decreasing order and weight each by the
+    increase of the Jaccard loss of the set of pixels up to it. At hard predictions (errors 0
+    or 1) it equals ``1 - IoU_free``. Over all pixels of the batch together.
+    """
+    p_free = jax.nn.softmax(logits.astype(jnp.float32), axis=-1)[..., 1].reshape(-1)
+    labels = labels.reshape(-1)
+    valid = labels != IGNORE
+    free = ((labels == 1) & valid).astype(jnp.float32)
+    # void pixels get error 0: they sort after every real error, where they weigh nothing
+    errors = jnp.where(valid, jnp.abs(free - p_free), 0.0)
+    order = jnp.argsort(-errors)
+    return jnp.dot(errors[order], jax.lax.stop_gradient(_lovasz_weights(free[order])))
+
+
+def _lovasz_weights(sorted_free: jax.Array) -> jax.Array:
+    """Increments of the Jaccard loss of the mistake set, pixels added in the given order."""
+    total = jnp.sum(sorted_free)
+    intersection = total - jnp.cumsum(sorted_free)
+    union = total + jnp.cumsum(1.0 - sorted_free)
+    jaccard = 1.0 - intersection / union
+    return jnp.concatenate([jaccard[:1], jaccard[1:] - jaccard[:-1]])
 
 
 def create_train_state(model_config: ModelConfig, train_config: TrainConfig,
@@ -80,8 +134,74 @@ def create_train_state(model_config: ModelConfig, train_config: TrainConfig,
     if variables is None:
         variables = init_variables(model_config, jax.random.PRNGKey(train_config.seed))
     tx = optax.adam(poly_schedule(train_config))
+    ema = None
+    if train_config.ema:  # copies: the step donates the state, no buffer may appear twice
+        ema = jax.tree_util.tree_map(jnp.array, {"params": variables["params"],
+                                                 "batch_stats": variables["batch_stats"]})
     return TrainState.create(apply_fn=model.apply, params=variables["params"],
-                             batch_stats=variables["batch_stats"], tx=tx)
+                             batch_stats=variables["batch_stats"], tx=tx, ema=ema)
+
+
+BN_INIT_BATCHES = 4  # batches whose statistics bn_init="data" pools
+
+
+def data_bn_init(model_config: ModelConfig, variables: dict, images, scope: str = "backbone") -> dict:
+    """``variables`` with each batch-norm layer under ``scope`` rescaled so that its train mode
+    (batch statistics) computes what its eval mode computed (TrainConfig.bn_init="data").
+
+    A layer computing ``a * x + c`` in eval mode (``a = scale / sqrt(var + eps)``,
+    ``c = bias - a * mean``) whose input has mean ``mu`` and variance ``s2`` on ``images``
+    gets ``scale = a * sqrt(s2 + eps)``, ``bias = a * mu + c``, running ``mean = mu``,
+    ``var = s2``: eval mode is unchanged, and train mode on batches with those statistics
+    computes the loaded network's function (for the folded TFLite backbone: mean 0, var 1).
+    The statistics are measured in one eval-mode pass, so every layer sees the input that the
+    loaded network gives it.
+
+    Args:
+      variables: ``{'params', 'batch_stats'}`` (host or device arrays).
+      images: a sequence of ``(B, S, S, 3)`` float/uint8 [0, 255] batches at model size.
+      scope: the top-level module whose layers are changed (default the ImageNet backbone).
+    """
+    model = FreespaceNet(model_config)
+
+    @jax.jit
+    def moments(variables, batch):
+        found = {}
+
+        def record(next_fun, args, kwargs, context):
+            if isinstance(context.module, nn.BatchNorm) and context.method_name == "__call__":
+                x = args[0].astype(jnp.float32)
+                found[context.module.path] = (jnp.mean(x, axis=(0, 1, 2)),
+                                              jnp.mean(jnp.square(x), axis=(0, 1, 2)))
+            return next_fun(*args, **kwargs)
+
+        image, aux = model_inputs(jnp.asarray(batch, jnp.float32), model_config)
+        with nn.intercept_methods(record):
+            model.apply(variables, image, aux)
+        return found
+
+    totals = None
+    for batch in images:
+        found = moments(variables, batch)
+        totals = found if totals is None else jax.tree_util.tree_map(jnp.add, totals, found)
+    count = len(images)
+    params = flax.core.unfreeze(jax.tree_util.tree_map(np.asarray, variables["params"]))
+    stats = flax.core.unfreeze(jax.tree_util.tree_map(np.asarray, variables["batch_stats"]))
+    from fsjax.model import BN_EPSILON
+    for path, (mean_sum, square_sum) in totals.items():
+        if path[0] != scope:
+            continue
+        mu = np.asarray(mean_sum, np.float64) / count
+        s2 = np.maximum(np.asarray(square_sum, np.float64) / count - mu ** 2, 0.0)
+        p, b = params, stats
+        for name in path:
+            p, b = p[name], b[name]
+        a = p["scale"] / np.sqrt(b["var"] + BN_EPSILON)
+        c = p["bias"] - a * b["mean"]
+        p["scale"] = (a * np.sqrt(s2 + BN_EPSILON)).astype(np.float32)
+        p["bias"] = (a * mu + c).astype(np.float32)
+        b["mean"], b["var"] = mu.astype(np.float32), s2.astype(np.float32)
+    return {"params": params, "batch_stats": stats}
 
 
 def model_inputs(images: jax.Array, config: ModelConfig):
@@ -124,6 +244,11 @@ def make_train_step(model_config: ModelConfig, train_config: TrainConfig,
 
         (loss, updates), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         new_state = state.apply_gradients(grads=grads, batch_stats=updates["batch_stats"])
+        if train_config.ema:
+            decay = ema_decay(train_config.ema, state.step)
+            new_state = new_state.replace(ema=jax.tree_util.tree_map(
+                lambda average, value: decay * average + (1.0 - decay) * value, state.ema,
+                {"params": new_state.params, "batch_stats": new_state.batch_stats}))
         metrics = {"loss": loss, "lr": schedule(state.step), "grad_norm": _global_norm(grads)}
         return new_state, metrics
 
@@ -169,14 +294,30 @@ def _global_norm(tree) -> jax.Array:
 
 
 def state_tree(state: TrainState) -> dict:
-    """The arrays of a train state that a checkpoint stores."""
-    return {"step": state.step, "params": state.params, "batch_stats": state.batch_stats,
+    """The arrays of a train state that a checkpoint stores (``ema`` only when kept)."""
+    tree = {"step": state.step, "params": state.params, "batch_stats": state.batch_stats,
             "opt_state": state.opt_state}
+    if state.ema is not None:
+        tree["ema"] = state.ema
+    return tree
 
 
 def with_tree(state: TrainState, tree: dict) -> TrainState:
     return state.replace(step=tree["step"], params=tree["params"], batch_stats=tree["batch_stats"],
-                         opt_state=tree["opt_state"])
+                         opt_state=tree["opt_state"], ema=tree.get("ema"))
+
+
+def _bn_init_from_batches(model_config, train_config, variables, batches) -> dict:
+    """:func:`data_bn_init` on the first BN_INIT_BATCHES training batches (unaugmented)."""
+    if variables is None:
+        variables = init_variables(model_config, jax.random.PRNGKey(train_config.seed))
+    iterator = batches(0)
+    try:
+        images = [np.asarray(jax.device_get(next(iterator)[0])) for _ in range(BN_INIT_BATCHES)]
+    finally:
+        if hasattr(iterator, "close"):
+            iterator.close()
+    return data_bn_init(model_config, variables, images)
 
 
 @dataclasses.dataclass
@@ -215,18 +356,26 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
     out_dir = Path(out_dir)
     last = checkpoint.manager(out_dir / checkpoint.LAST, keep=train_config.keep)
     best = checkpoint.manager(out_dir / checkpoint.BEST, keep=1)
+    resuming = resume and last.latest_step() is not None
+    if train_config.bn_init == "data" and not resuming:
+        initial_variables = _bn_init_from_batches(model_config, train_config, initial_variables,
+                                                  batches)
     state = create_train_state(model_config, train_config, initial_variables)
     if mesh is not None:
         distributed.check_batch_size(train_config.batch_size, mesh, "train config: batch_size")
         state = shard_state(state, model_config, train_config, mesh, fsdp)  # restore lands sharded
     meta = dict(meta or {})
-    meta.update(model_config=to_dict(model_config), train_config=to_dict(train_config))
+    meta.update(model_config=to_dict(model_config), train_config=to_dict(train_config),
+                augment_config=to_dict(augment_config or AugmentConfig()))
     best_miou = -1.0
-    if resume and last.latest_step() is not None:
+    if resuming:
         tree, saved_meta = checkpoint.restore(last, last.latest_step(), state_tree(state))
         if saved_meta.get("model_config") != meta["model_config"]:
             raise FsjaxError(f"{out_dir}: checkpoint model config {saved_meta.get('model_config')} "
                              f"differs from the requested {meta['model_config']}")
+        if saved_meta.get("augment_config", meta["augment_config"]) != meta["augment_config"]:
+            raise FsjaxError(f"{out_dir}: checkpoint augment config {saved_meta['augment_config']} "
+                             f"differs from the requested {meta['augment_config']}")
         if mesh is None:
             # as a fresh state holds them (uncommitted arrays, a Python step), so the train step
             # compiled for a fresh start (or cached from one) serves the resumed run too
@@ -274,7 +423,7 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
             epoch_end = done % spe == 0
             val_metrics = None
             if epoch_end and val is not None and train_config.eval_every and (done // spe) % train_config.eval_every == 0:
-                val_metrics = evaluate.evaluate(model, {"params": state.params, "batch_stats": state.batch_stats},
+                val_metrics = evaluate.evaluate(model, eval_variables(state),
                                                 val[0], val[1], batch_size=eval_batch,
                                                 confusion_fn=confusion_fn)
                 history.append(dict(step=done, epoch=done // spe, **val_metrics))

@@ -49,3 +49,68 @@ def test_logits_map_back_to_the_bottom_two_thirds_of_the_frame():
     assert free.shape == (1, 360, 480)
     assert not free[0, :120].any(), "the top third is never free"
     assert free[0, 120:, :236].all() and not free[0, 120:, 244:].any()
+
+
+def test_false_free_rates_on_a_constructed_case():
+    # 6 rows: the bottom third is rows 4-5. Obstacle pixels: 12 in rows 0-3 (2 predicted free),
+    # 6 in rows 4-5 (3 predicted free); a void pixel predicted free counts nowhere.
+    label = np.ones((6, 4), np.uint8)
+    label[0:3] = 0
+    label[4, :] = 0
+    label[5, :2] = 0
+    label[5, 3] = 255
+    pred = np.ones((6, 4), np.uint8)
+    pred[0:3] = 0
+    pred[0, :2] = 1                    # 2 false free above the bottom third
+    pred[4, :2] = 0                    # of row 4's 4 obstacles, 2 false free
+    pred[5, 0] = 0                     # of row 5's 2 obstacles, 1 false free
+    counts = np.asarray(evaluate.region_confusion(pred, label))
+    np.testing.assert_array_equal(counts[1], [[3, 3], [0, 1]])
+    m = evaluate.metrics_from_confusion(counts)
+    assert m["false_free"] == pytest.approx((2 + 3) / (12 + 6))
+    assert m["false_free_bottom"] == pytest.approx(3 / 6)
+    assert m["iou_free"] == pytest.approx(5 / (5 + 5))  # the (2,2,2) form keeps the old metrics
+    assert evaluate.metrics_from_confusion(np.zeros((2, 2, 2)))["false_free_bottom"] == 0.0
+
+
+def test_eval_json_prints_the_false_free_rates(tmp_path, capsys):
+    import json
+
+    from fsjax import checkpoint
+    from fsjax.cli import main
+    from fsjax.config import ModelConfig, TrainConfig, to_dict
+    from fsjax.model import init_variables
+    from test_holdout import write_folder
+
+    write_folder(tmp_path / "data", ["a_1", "a_2"], size=(48, 64))
+    config = ModelConfig(size=32)
+    variables = init_variables(config, jax.random.PRNGKey(0))
+    mngr = checkpoint.manager(tmp_path / "run" / checkpoint.LAST, keep=1)
+    checkpoint.save(mngr, 1, {"step": 1, **variables}, {"model_config": to_dict(config),
+                                                         "train_config": to_dict(TrainConfig())})
+    mngr.close()
+    for tta in ("none", "flip"):
+        assert main(["eval", "--checkpoint", str(tmp_path / "run"), "--data",
+                     f"folder:{tmp_path / 'data'}", "--json", "--tta", tta]) == 0
+        printed = json.loads(capsys.readouterr().out)
+        assert 0 <= printed["false_free"] <= 1 and 0 <= printed["false_free_bottom"] <= 1
+
+
+def test_flip_tta_averages_the_mirrored_frame():
+    from fsjax import tta
+    from fsjax.config import ModelConfig
+    from fsjax.model import FreespaceNet, init_variables
+
+    config = ModelConfig(size=32)
+    model = FreespaceNet(config)
+    variables = init_variables(config, jax.random.PRNGKey(3))
+    frames = jnp.asarray(np.random.default_rng(0).integers(0, 255, (2, 24, 40, 3)), jnp.uint8)
+    plain = tta.frame_logits(model, variables, frames)
+    mirror = tta.frame_logits(model, variables, frames[:, :, ::-1])
+    flipped = np.exp(np.asarray(tta.frame_logits(model, variables, frames, "flip")))
+    expected = (jax.nn.softmax(plain, -1) + jax.nn.softmax(mirror[:, :, ::-1], -1)) / 2
+    np.testing.assert_allclose(flipped, expected, atol=1e-6)
+    assert not np.allclose(flipped, jax.nn.softmax(plain, -1), atol=1e-3)  # the mirror counts
+    # a flip-averaged prediction is mirror-symmetric: the mirrored frame gives the mirrored map
+    again = np.exp(np.asarray(tta.frame_logits(model, variables, frames[:, :, ::-1], "flip")))
+    np.testing.assert_allclose(again[:, :, ::-1], flipped, atol=1e-5)

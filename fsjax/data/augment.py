@@ -15,6 +15,12 @@ One sample's augmentation (DESIGN.md, "Training"; defaults from the reference co
 3. brightness: multiply by ~N(1, 0.12);
 4. optionally (off by default) hue and saturation jitter in HSV;
 then clip to [0, 255]. Labels keep their values (0, 1, 255 = ignore).
+
+Beyond the paper, all off by default (issue 19: lighting is the main shift between scenes):
+random-scale crops (a zoom ~U(scale_min, scale_max) at a uniformly random position, merged
+into the affine map), contrast about the frame's mean grey, gamma, Gaussian noise and a
+JPEG-like 8x8 DCT quantisation. Their random draws come from a key of their own, so with them
+off the paper's augmentation is bit for bit what it was.
 """
 
 from __future__ import annotations
@@ -45,6 +51,15 @@ class AugmentConfig:
       hsv_jitter: jitter hue and saturation.
       hue_std_deg: hue shift ~N(0, std) degrees (with ``hsv_jitter``).
       saturation_std: saturation factor ~N(1, std) (with ``hsv_jitter``).
+      scale_min, scale_max: random-scale crop: zoom ~U(min, max) (> 1 crops a window of
+        1/zoom of the frame at a uniformly random position; < 1 shows more, reflected);
+        1, 1 = off.
+      contrast_std: contrast factor ~N(1, std) about the frame's mean grey level.
+      gamma_std: gamma = exp(N(0, std)): ``255 * (x / 255) ** gamma``.
+      noise_std: Gaussian pixel noise with sigma ~U(0, noise_std) grey levels (of 255).
+      jpeg_prob: probability of a JPEG-like quantisation (8x8 DCT of YCbCr, the JPEG tables
+        at a quality ~U(jpeg_quality_min, 95)).
+      jpeg_quality_min: lowest JPEG quality drawn (1-95).
     """
 
     rotation_std_deg: float = 3.0
@@ -59,6 +74,13 @@ class AugmentConfig:
     hsv_jitter: bool = False
     hue_std_deg: float = 5.0
     saturation_std: float = 0.1
+    scale_min: float = 1.0
+    scale_max: float = 1.0
+    contrast_std: float = 0.0
+    gamma_std: float = 0.0
+    noise_std: float = 0.0
+    jpeg_prob: float = 0.0
+    jpeg_quality_min: float = 30.0
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
@@ -68,7 +90,13 @@ class AugmentConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
                 raise FsjaxError(f"augment config: field '{field.name}' must be a number >= 0, "
                                  f"got {value!r}")
-        for name in ("flip_prob", "blur_prob"):
+        if not 0 < self.scale_min <= self.scale_max:
+            raise FsjaxError(f"augment config: fields 'scale_min' <= 'scale_max' must be positive, "
+                             f"got {self.scale_min!r}, {self.scale_max!r}")
+        if not 1 <= self.jpeg_quality_min <= 95:
+            raise FsjaxError(f"augment config: field 'jpeg_quality_min' must be in [1, 95], "
+                             f"got {self.jpeg_quality_min!r}")
+        for name in ("flip_prob", "blur_prob", "jpeg_prob"):
             if getattr(self, name) > 1:
                 raise FsjaxError(f"augment config: field '{name}' is a probability in [0, 1], "
                                  f"got {getattr(self, name)!r}")
@@ -215,6 +243,89 @@ def jitter_hsv(image: jax.Array, hue_shift_deg, saturation_factor) -> jax.Array:
     return hsv_to_rgb(jnp.stack([hue, saturation, hsv[..., 2]], axis=-1)) * 255.0
 
 
+def adjust_contrast(image: jax.Array, factor) -> jax.Array:
+    """Scale ``(H, W, 3)`` [0, 255] pixels' distance from the frame's mean grey by ``factor``."""
+    mean = jnp.mean(image @ jnp.array([0.299, 0.587, 0.114], image.dtype))
+    return mean + (image - mean) * factor
+
+
+def adjust_gamma(image: jax.Array, gamma) -> jax.Array:
+    """``255 * (x / 255) ** gamma`` of ``(H, W, 3)`` pixels (clipped to [0, 255] first)."""
+    return 255.0 * (jnp.clip(image, 0.0, 255.0) / 255.0) ** gamma
+
+
+def add_noise(key: jax.Array, image: jax.Array, sigma) -> jax.Array:
+    """``image`` plus Gaussian noise of standard deviation ``sigma`` grey levels."""
+    return image + sigma * jax.random.normal(key, image.shape, image.dtype)
+
+
+# JPEG's luminance and chrominance quantisation tables (ITU T.81, Annex K), row-major.
+_JPEG_LUMA = [16, 11, 10, 16, 24, 40, 51, 61, 12, 12, 14, 19, 26, 58, 60, 55, 14, 13, 16, 24,
+              40, 57, 69, 56, 14, 17, 22, 29, 51, 87, 80, 62, 18, 22, 37, 56, 68, 109, 103, 77,
+              24, 35, 55, 64, 81, 104, 113, 92, 49, 64, 78, 87, 103, 121, 120, 101, 72, 92, 95,
+              98, 112, 100, 103, 99]
+_JPEG_CHROMA = [17, 18, 24, 47] + [99] * 4 + [18, 21, 26, 66] + [99] * 4 + [24, 26, 56] \
+    + [99] * 5 + [47, 66] + [99] * 38
+
+
+def _dct_matrix() -> jax.Array:
+    n = jnp.arange(8, dtype=jnp.float32)
+    basis = jnp.cos((2 * n[None, :] + 1) * n[:, None] * jnp.pi / 16)
+    return basis * jnp.where(n[:, None] == 0, jnp.sqrt(1 / 8), jnp.sqrt(2 / 8))
+
+
+def jpeg_quantise(image: jax.Array, quality) -> jax.Array:
+    """A JPEG-like round trip of ``(H, W, 3)`` [0, 255] RGB: YCbCr, 8x8 DCT per block, rounding
+    to the JPEG tables scaled for ``quality`` (1-100, libjpeg's rule), inverse DCT, RGB. No
+    chroma subsampling or entropy coding; H and W are padded (reflected) to multiples of 8."""
+    height, width = image.shape[:2]
+    pad_h, pad_w = -height % 8, -width % 8
+    x = jnp.pad(image, ((0, pad_h), (0, pad_w), (0, 0)), mode="symmetric")
+    to_ycc = jnp.array([[0.299, 0.587, 0.114], [-0.168736, -0.331264, 0.5],
+                        [0.5, -0.418688, -0.081312]], jnp.float32)
+    ycc = x @ to_ycc.T - jnp.array([128.0, 0.0, 0.0])
+    h, w = x.shape[:2]
+    blocks = ycc.reshape(h // 8, 8, w // 8, 8, 3)
+    dct = _dct_matrix()
+    coefficients = jnp.einsum("ui,aibjc,vj->aubvc", dct, blocks, dct)
+    quality = jnp.clip(jnp.asarray(quality, jnp.float32), 1.0, 100.0)
+    percent = jnp.where(quality < 50, 5000.0 / quality, 200.0 - 2.0 * quality)
+    tables = jnp.stack([jnp.array(_JPEG_LUMA), jnp.array(_JPEG_CHROMA), jnp.array(_JPEG_CHROMA)],
+                       axis=-1).astype(jnp.float32).reshape(8, 8, 3)
+    step = jnp.clip(jnp.floor((tables * percent + 50.0) / 100.0), 1.0, 255.0)[None, :, None]
+    quantised = jnp.round(coefficients / step) * step
+    back = jnp.einsum("ui,aubvc,vj->aibjc", dct, quantised, dct).reshape(h, w, 3)
+    rgb = (back + jnp.array([128.0, 0.0, 0.0])) @ jnp.linalg.inv(to_ycc).T
+    return rgb[:height, :width]
+
+
+def _photometric_extras(key: jax.Array, image: jax.Array, cfg: AugmentConfig) -> jax.Array:
+    """The beyond-the-paper photometric ops that are on in ``cfg``, in a fixed order."""
+    keys = iter(jax.random.split(key, 8))
+    normal = lambda: jax.random.normal(next(keys), (), jnp.float32)
+    uniform = lambda: jax.random.uniform(next(keys), (), jnp.float32)
+    if cfg.contrast_std > 0:
+        image = adjust_contrast(image, jnp.maximum(1.0 + cfg.contrast_std * normal(), 0.0))
+    if cfg.gamma_std > 0:
+        image = adjust_gamma(image, jnp.exp(cfg.gamma_std * normal()))
+    if cfg.noise_std > 0:
+        image = add_noise(next(keys), image, cfg.noise_std * uniform())
+    if cfg.jpeg_prob > 0:
+        apply = uniform() < cfg.jpeg_prob
+        quality = cfg.jpeg_quality_min + (95.0 - cfg.jpeg_quality_min) * uniform()
+        image = jnp.where(apply, jpeg_quantise(jnp.clip(image, 0.0, 255.0), quality), image)
+    return image
+
+
+def _random_scale(key: jax.Array, cfg: AugmentConfig) -> tuple[jax.Array, jax.Array]:
+    """(zoom, shift as a fraction of the size) of a random-scale crop inside the frame."""
+    zoom_key, shift_key = jax.random.split(key)
+    zoom = jax.random.uniform(zoom_key, (), jnp.float32, cfg.scale_min, cfg.scale_max)
+    # a window of 1/zoom of the frame may sit anywhere inside it: shift within +-(zoom - 1)/2
+    shift = jnp.abs(zoom - 1.0) / 2 * jax.random.uniform(shift_key, (2,), jnp.float32, -1.0, 1.0)
+    return zoom, shift
+
+
 # --------------------------------------------------------------------------- augmentation
 
 def augment(key: jax.Array, image: jax.Array, label: jax.Array,
@@ -234,15 +345,20 @@ def augment(key: jax.Array, image: jax.Array, label: jax.Array,
     keys = iter(jax.random.split(key, 10))
     normal = lambda shape=(): jax.random.normal(next(keys), shape, jnp.float32)
     uniform = lambda: jax.random.uniform(next(keys), (), jnp.float32)
+    extra_key = jax.random.fold_in(key, 1)  # the beyond-the-paper draws: their own keys
     image = jnp.asarray(image, jnp.float32)
     height, width = label.shape
 
-    matrix = affine_matrix(height, width,
-                           rotation_deg=cfg.rotation_std_deg * normal(),
-                           shear_deg=cfg.shear_std_deg * normal(),
-                           shift=cfg.shift_std * normal((2,)),
-                           zoom=1.0 + cfg.zoom_std * normal(),
-                           flip=uniform() < cfg.flip_prob)
+    # the draws in the paper augmentation's order (its keys: rotation, shear, shift, zoom, flip)
+    rotation = cfg.rotation_std_deg * normal()
+    shear = cfg.shear_std_deg * normal()
+    shift = cfg.shift_std * normal((2,))
+    zoom = 1.0 + cfg.zoom_std * normal()
+    if (cfg.scale_min, cfg.scale_max) != (1.0, 1.0):
+        scale, crop_shift = _random_scale(jax.random.fold_in(extra_key, 0), cfg)
+        zoom, shift = zoom * scale, shift + crop_shift
+    matrix = affine_matrix(height, width, rotation_deg=rotation, shear_deg=shear, shift=shift,
+                           zoom=zoom, flip=uniform() < cfg.flip_prob)
     image = warp_image(image, matrix)
     label = warp_label(label, matrix)
 
@@ -258,6 +374,7 @@ def augment(key: jax.Array, image: jax.Array, label: jax.Array,
     saturation = jnp.maximum(1.0 + cfg.saturation_std * normal(), 0.0)
     if cfg.hsv_jitter:
         image = jitter_hsv(image, hue_shift, saturation)
+    image = _photometric_extras(jax.random.fold_in(extra_key, 1), image, cfg)
     return jnp.clip(image, 0.0, 255.0), label
 
 

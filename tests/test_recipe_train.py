@@ -1,0 +1,164 @@
+"""Training levers of issue 19: weight EMA (exact resume), warm-up, Lovasz loss, bn_init="data"."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fsjax import checkpoint, train
+from fsjax.config import ModelConfig, TrainConfig
+from fsjax.data.batches import random_batches
+from fsjax.errors import FsjaxError
+from fsjax.model import BN_EPSILON, FreespaceNet, MobileNetV2Features, init_variables
+from test_train import SIZE, run_fit, tiny_dataset
+
+
+def leaves_close(a, b, atol=1e-6):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=atol, rtol=0)
+
+
+def test_ema_resumes_exactly_and_is_what_inference_loads(tmp_path):
+    images, labels = tiny_dataset()
+    config = TrainConfig(epochs=4, samples_per_epoch=8, batch_size=4, learning_rate=1e-3,
+                         eval_every=0, ema=0.9)
+    whole = run_fit(tmp_path / "whole", images, labels, config)
+    run_fit(tmp_path / "split", images, labels, config, stop_at_step=4)
+    resumed = run_fit(tmp_path / "split", images, labels, config, resume=True)
+    assert int(resumed.state.step) == 8
+    leaves_close(whole.state.params, resumed.state.params)
+    leaves_close(whole.state.ema, resumed.state.ema)
+    leaves_close(whole.state.opt_state, resumed.state.opt_state)
+    _, variables, meta = checkpoint.load_for_inference(tmp_path / "whole")
+    assert meta["weights"] == "ema"
+    leaves_close(variables, whole.state.ema)
+    _, raw, meta = checkpoint.load_for_inference(tmp_path / "whole", ema=False)
+    assert meta["weights"] == "trained"
+    leaves_close(raw["params"], whole.state.params)
+    gap = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(
+        jax.tree_util.tree_leaves(variables["params"]), jax.tree_util.tree_leaves(raw["params"])))
+    assert gap > 1e-5  # the EMA is not the last step's weights
+
+
+def test_ema_follows_its_recursion():
+    images, labels = tiny_dataset()
+    config = TrainConfig(epochs=2, samples_per_epoch=8, batch_size=4, augment=False, ema=0.99)
+    model_config = ModelConfig(size=SIZE)
+    state = train.create_train_state(model_config, config)
+    assert state.ema is not None and state.ema["params"] is not None
+    expected = jax.tree_util.tree_map(np.asarray, train.eval_variables(state))
+    step = train.make_train_step(model_config, config)
+    batches = random_batches(images, labels, 4, 0, prefetch=0)
+    for k in range(3):
+        state, _ = step(state, *next(batches))
+        decay = min(0.99, (1 + k) / (10 + k))
+        current = {"params": state.params, "batch_stats": state.batch_stats}
+        expected = jax.tree_util.tree_map(lambda e, v: decay * e + (1 - decay) * np.asarray(v),
+                                          expected, current)
+    leaves_close(state.ema, expected, atol=1e-6)
+    assert float(train.ema_decay(0.99, 0)) == pytest.approx(0.1)
+    assert float(train.ema_decay(0.99, 10_000)) == pytest.approx(0.99)
+    with pytest.raises(FsjaxError, match="field 'ema' must be in"):
+        TrainConfig(ema=1.0)
+
+
+def test_warmup_multiplies_the_poly_schedule():
+    plain = train.poly_schedule(TrainConfig(epochs=10, samples_per_epoch=160, batch_size=16))
+    warm = train.poly_schedule(TrainConfig(epochs=10, samples_per_epoch=160, batch_size=16,
+                                           warmup_steps=20))
+    for step in (0, 5, 19, 20, 55):
+        factor = min(1.0, (step + 1) / 20)
+        assert float(warm(step)) == pytest.approx(float(plain(step)) * factor, rel=1e-6)
+
+
+def jaccard_loss_of_mistakes(free, mistakes):
+    """1 - IoU_free of the prediction that the mistake set implies (the set function)."""
+    predicted = free ^ mistakes
+    union = np.sum(free | predicted)
+    return 1.0 - np.sum(free & predicted) / union if union else 0.0
+
+
+def brute_force_lovasz(free, errors):
+    """Lovasz extension as an integral over thresholds: sum of Delta({e >= t}) dt."""
+    levels = np.concatenate([[0.0], np.unique(errors)])
+    return sum((hi - lo) * jaccard_loss_of_mistakes(free, errors >= hi)
+               for lo, hi in zip(levels[:-1], levels[1:]))
+
+
+def test_lovasz_equals_a_brute_force_lovasz_extension():
+    rng = np.random.default_rng(0)
+    for trial in range(5):
+        labels = rng.choice(np.array([0, 1, 255], np.uint8), (1, 2, 4), p=[0.4, 0.4, 0.2])
+        logits = rng.normal(0, 2, (1, 2, 4, 2)).astype(np.float32)
+        got = float(train.segmentation_loss(jnp.asarray(logits), jnp.asarray(labels), "lovasz"))
+        p_free = np.asarray(jax.nn.softmax(logits, -1))[..., 1].reshape(-1).astype(np.float64)
+        flat, valid = labels.reshape(-1), labels.reshape(-1) != 255
+        free = flat[valid] == 1
+        expected = brute_force_lovasz(free, np.abs(free - p_free[valid]))
+        assert got == pytest.approx(expected, abs=1e-5), trial
+    # at a hard prediction it is 1 - IoU_free, and void pixels weigh nothing
+    labels = jnp.array([[[1, 1, 0, 0, 255, 1]]], jnp.uint8)
+    logits = jnp.array([[[[-20, 20], [20, -20], [20, -20], [-20, 20], [-20, 20], [-20, 20]]]],
+                       jnp.float32)
+    assert float(train.lovasz_free(logits, labels)) == pytest.approx(1 - 2 / 4, abs=1e-6)
+    both = float(train.segmentation_loss(logits, labels, "ce_lovasz"))
+    assert both == pytest.approx(0.5 + float(train.segmentation_loss(logits, labels, "softmax_ce")))
+    assert np.isfinite(jax.grad(lambda x: train.lovasz_free(x, labels))(logits)).all()
+
+
+def folded(variables, seed=0):
+    """``variables`` with every backbone batch norm as a folded TFLite conv loads it: mean 0,
+    var 1 - eps, scale 1, bias = the folded conv's bias (random here)."""
+    rng = np.random.default_rng(seed)
+    params = jax.tree_util.tree_map(np.array, variables["params"])
+    stats = jax.tree_util.tree_map(np.array, variables["batch_stats"])
+    for path, leaf in jax.tree_util.tree_flatten_with_path(params["backbone"])[0]:
+        names = [k.key for k in path]
+        if names[-2] == "bn" and names[-1] == "scale":
+            p, s = params["backbone"], stats["backbone"]
+            for name in names[:-1]:
+                p, s = p[name], s[name]
+            p["bias"] = rng.normal(0, 0.5, p["bias"].shape).astype(np.float32)
+            s["mean"][:] = 0.0
+            s["var"][:] = 1.0 - BN_EPSILON
+    return {"params": params, "batch_stats": stats}
+
+
+def backbone_output(config, variables, images, train_mode):
+    image, _ = train.model_inputs(jnp.asarray(images, jnp.float32), config)
+    backbone = {"params": variables["params"]["backbone"],
+                "batch_stats": variables["batch_stats"]["backbone"]}
+    net = MobileNetV2Features(config=config)
+    if train_mode:
+        return net.apply(backbone, image, train=True, mutable=["batch_stats"])[0]
+    return net.apply(backbone, image)
+
+
+def test_data_bn_init_makes_train_mode_reproduce_the_folded_backbone():
+    config = ModelConfig(size=64)
+    variables = folded(init_variables(config, jax.random.PRNGKey(0)))
+    images = np.random.default_rng(1).integers(0, 255, (4, 64, 64, 3)).astype(np.float32)
+    target = backbone_output(config, variables, images, train_mode=False)
+    identity = backbone_output(config, variables, images, train_mode=True)
+    initialised = train.data_bn_init(config, variables, [images])
+    got = backbone_output(config, initialised, images, train_mode=True)
+    scale = float(jnp.max(jnp.abs(target)))
+    assert float(jnp.max(jnp.abs(got - target))) < 1e-3 * scale
+    assert float(jnp.max(jnp.abs(identity - target))) > 0.1 * scale  # the problem it fixes
+    # eval mode is unchanged, and only the backbone's layers moved
+    net = FreespaceNet(config)
+    image, aux = train.model_inputs(jnp.asarray(images), config)
+    np.testing.assert_allclose(net.apply(initialised, image, aux), net.apply(variables, image, aux),
+                               atol=1e-3 * float(jnp.max(jnp.abs(net.apply(variables, image, aux)))))
+    leaves_close(initialised["params"]["head_conv"], variables["params"]["head_conv"], atol=0)
+
+
+def test_fit_with_bn_init_data_and_warmup_trains(tmp_path):
+    images, labels = tiny_dataset()
+    config = TrainConfig(epochs=2, samples_per_epoch=8, batch_size=4, eval_every=0,
+                         bn_init="data", warmup_steps=2)
+    result = run_fit(tmp_path / "run", images, labels, config)
+    assert int(result.state.step) == 4
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(result.state.params))
