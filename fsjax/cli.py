@@ -102,10 +102,12 @@ def _train(args) -> int:
     distributed.check_batch_size(args.batch_size, mesh)
     model_config = _model_config_from_args(args, args.size)
     train_config = TrainConfig(epochs=args.epochs, samples_per_epoch=args.samples_per_epoch,
-                               batch_size=args.batch_size, learning_rate=args.lr, loss=args.loss,
+                               batch_size=args.batch_size, learning_rate=args.lr,
                                seed=args.seed, augment=not args.no_augment,
                                checkpoint_every=args.checkpoint_every, keep=args.keep,
                                eval_every=args.eval_every)
+    from fsjax import recipes
+    train_config, augment_config = recipes.configs_from_args(args, train_config)
     if args.pretrained and not Path(args.pretrained).is_file():
         raise FsjaxError(f"{args.pretrained}: --pretrained file not found")
     if lead:
@@ -189,7 +191,8 @@ def _train(args) -> int:
         val=(val_set.frames, val_set.labels) if val_set else None, initial_variables=initial,
         resume=resuming, meta={"data": args.data, "val_data": val_spec if val_set else None,
                                "pretrained": args.pretrained},
-        stop_at_step=args.stop_at_step, on_step=on_step, on_epoch=on_epoch, mesh=mesh, fsdp=args.fsdp)
+        stop_at_step=args.stop_at_step, on_step=on_step, on_epoch=on_epoch, mesh=mesh, fsdp=args.fsdp,
+        augment_config=augment_config)
     if bar is not None:
         bar.close()
     if not lead:
@@ -207,11 +210,12 @@ def cmd_eval(args) -> int:
     from fsjax.data.spec import load_dataset
     from fsjax.model import FreespaceNet
 
-    model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
+    model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint),
+                                                                  ema=not args.trained_weights)
     dataset = load_dataset(args.data, args.split)
     from tqdm import tqdm
     metrics = evaluate.evaluate(FreespaceNet(model_config), variables, dataset.frames, dataset.labels,
-                                batch_size=args.batch_size,
+                                batch_size=args.batch_size, tta=args.tta,
                                 progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)))
     if args.json:
         print(json.dumps(metrics))
@@ -360,7 +364,8 @@ def cmd_infer(args) -> int:
 
     from fsjax import checkpoint, frames as frames_lib, pipeline, pointcloud
 
-    model_config, variables, _ = checkpoint.load_for_inference(Path(args.checkpoint))
+    model_config, variables, _ = checkpoint.load_for_inference(Path(args.checkpoint),
+                                                               ema=not args.trained_weights)
     kind, stream = frames_lib.open_frames(args.input, max_side=args.max_side,
                                           max_frames=args.max_frames)
     first = next(stream, None)
@@ -374,7 +379,7 @@ def cmd_infer(args) -> int:
     if args.bag and (out / "points.bag").exists():
         raise FsjaxError(f"{out / 'points.bag'}: already exists; choose another --out or remove it")
     run = pipeline.freeze(pipeline.make_pipeline(model_config, camera, args.border, args.points,
-                                                 args.blur_scale), variables)
+                                                 args.blur_scale, tta=args.tta), variables)
     total = args.max_frames  # video, camera: length unknown
     if kind in ("image", "folder"):
         count = 1 if kind == "image" else len(frames_lib.image_files(args.input))
@@ -693,7 +698,6 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--samples-per-epoch", type=_positive, default=200, help="frames per epoch (paper 200)")
     tr.add_argument("--batch-size", type=_positive, default=16, help="batch size (paper 16)")
     tr.add_argument("--lr", type=float, default=6e-4, help="initial learning rate (paper 0.0006)")
-    tr.add_argument("--loss", choices=("bce", "softmax_ce"), default="bce", help="loss (paper: bce)")
     tr.add_argument("--pretrained", metavar="TFLITE", help="ImageNet MobileNetV2 .tflite for the backbone")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
     tr.add_argument("--seed", type=_non_negative, default=0, help="seed of init, batch order, augmentation")
@@ -715,6 +719,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--distributed", action="store_true",
                     help="start jax.distributed even without settings (TPU pods: JAX finds them itself)")
     _add_model_flags(tr)
+    from fsjax import recipes
+    recipes.add_recipe_arguments(tr)
     tr.set_defaults(run=cmd_train)
 
     ev = commands.add_parser("eval", help="metrics of a checkpoint on a dataset split")
@@ -723,6 +729,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--split", default="val", choices=("train", "val", "test"), help="split (default val)")
     ev.add_argument("--batch-size", type=_positive, default=8, help="frames per batch (default 8)")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
+    recipes.add_inference_arguments(ev)
     ev.set_defaults(run=cmd_eval)
     inf = commands.add_parser("infer", help="run a checkpoint on images, a video or a camera: "
                               "overlays, bird's-eye plot, PCD, rosbag2, fps")
@@ -749,6 +756,7 @@ def build_parser() -> argparse.ArgumentParser:
     inf.add_argument("--max-frames", type=_positive, help="stop after N frames (a camera runs until Ctrl-C)")
     inf.add_argument("--max-side", type=_positive, default=2048,
                      help="shrink frames whose longer side exceeds this on read (default 2048)")
+    recipes.add_inference_arguments(inf)
     inf.add_argument("--blur-scale", type=float, default=1.0,
                      help="point intensity = blur factor x this (default 1)")
     inf.set_defaults(run=cmd_infer)

@@ -123,7 +123,7 @@ def test_cli_train_then_eval_json(tmp_path, capsys):
     assert rc == 0
     result = json.loads(capsys.readouterr().out)
     assert set(result) == {"miou", "iou_free", "iou_obstacle", "pixel_acc", "precision_free",
-                           "recall_free", "n_images"}
+                           "recall_free", "false_free", "false_free_bottom", "n_images"}
     assert result["n_images"] == 6
     assert all(0.0 <= result[k] <= 1.0 for k in result if k != "n_images")
     # a second, non-resume run into the same folder refuses instead of mixing runs

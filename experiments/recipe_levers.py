@@ -1,0 +1,182 @@
+"""The lever table of issue 19: each recipe lever alone, scored on a sequence the model never saw.
+
+For each lever and seed: ``fsjax train`` on the leave-out spec (``camvid:PATH?holdout=SEQ``: the
+train frames of the other sequences) at one budget, without validation during training (so no
+checkpoint is chosen by the held-out frames), then the final weights (the EMA where the lever
+keeps one) scored on every frame of the held-out sequence: freespace IoU, mIoU and the
+false-free rates. Runs resume: a finished run is only re-scored, an unfinished one continues
+with ``--resume``. CamVid's test split is never read (the holdout spec has none).
+
+    python experiments/recipe_levers.py --seeds 0 1            # README budget: 12 x 368, batch 8
+    python experiments/recipe_levers.py --levers paper ema --seeds 0 1 2
+    python experiments/recipe_levers.py --quick                # smoke run on tiny synthetic data
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+
+# lever -> (extra `fsjax train` flags, test-time augmentation, the run it re-scores or None)
+LEVERS = {
+    "paper": (["--recipe", "paper"], "none", None),
+    "tta_flip": ([], "flip", "paper"),
+    "photometric": (["--aug-contrast", "0.2", "--aug-gamma", "0.25", "--aug-hue", "5",
+                     "--aug-saturation", "0.1", "--aug-noise", "6", "--aug-jpeg", "0.3"], "none", None),
+    "multiscale": (["--aug-scale-max", "1.5"], "none", None),
+    "ema_0.99": (["--ema", "0.99"], "none", None),
+    "bn_init_data": (["--bn-init", "data", "--warmup-steps", "20"], "none", None),
+    "softmax_ce": (["--loss", "softmax_ce"], "none", None),
+    "ce_lovasz": (["--loss", "ce_lovasz"], "none", None),
+    "robust": (["--recipe", "robust"], "none", None),
+    "robust_tta": ([], "flip", "robust"),
+}
+QUICK_LEVERS = ("paper", "tta_flip", "robust")
+METRICS = ("iou_free", "miou", "false_free", "false_free_bottom")
+
+
+def parse_args(argv):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--camvid", default=str(common.CAMVID), help="SegNet-layout CamVid folder")
+    parser.add_argument("--holdout", default="0016E5", help="held-out sequence prefix(es)")
+    parser.add_argument("--data", help="a dataset spec with ?holdout= instead of --camvid/--holdout")
+    parser.add_argument("--pretrained", default=str(common.PRETRAINED), help="ImageNet .tflite ('' = none)")
+    parser.add_argument("--levers", nargs="+", choices=tuple(LEVERS), help="default: all")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--epochs", type=int, default=12)
+    parser.add_argument("--samples-per-epoch", type=int, default=368)
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--size", type=int, default=224)
+    parser.add_argument("--runs", default=str(common.HERE / "runs" / "recipe_levers"),
+                        help="folder of the training runs (resumable)")
+    parser.add_argument("--results", default=str(common.RESULTS), help="RESULTS.md to write into")
+    parser.add_argument("--quick", action="store_true", help="tiny synthetic smoke run (a test runs it)")
+    return parser.parse_args(argv)
+
+
+def quick_dataset(root: Path) -> str:
+    """A tiny folder dataset of synthetic scenes in two name groups, ``a_*`` and ``b_*``."""
+    import cv2
+
+    from fsjax.data.spec import load_dataset
+
+    if not (root / "images").is_dir():
+        scenes = load_dataset("synthetic:?seed=3&n=8&width=64&height=48", "train")
+        (root / "images").mkdir(parents=True)
+        (root / "masks").mkdir()
+        for i, (frame, label) in enumerate(zip(scenes.frames, scenes.labels)):
+            name = f"{'ab'[i % 2]}_{i}"
+            cv2.imwrite(str(root / "images" / f"{name}.png"), frame[..., ::-1])
+            cv2.imwrite(str(root / "masks" / f"{name}.png"), (label == 1).astype("uint8") * 255)
+    return f"folder:{root}?holdout=b"
+
+
+def train_run(spec: str, out: Path, lever_flags: list, seed: int, args) -> None:
+    """``fsjax train`` into ``out`` unless it already finished there (resumed if begun)."""
+    from fsjax import checkpoint
+    from fsjax.cli import main
+    from fsjax.config import TrainConfig
+
+    total = TrainConfig(epochs=args.epochs, samples_per_epoch=args.samples_per_epoch,
+                        batch_size=args.batch_size).total_steps
+    done = checkpoint.latest_step(out / checkpoint.LAST)
+    if done == total:
+        return
+    argv = ["train", "--data", spec, "--out", str(out), "--epochs", str(args.epochs),
+            "--samples-per-epoch", str(args.samples_per_epoch), "--batch-size", str(args.batch_size),
+            "--size", str(args.size), "--seed", str(seed), "--eval-every", "0", *lever_flags]
+    if args.pretrained:
+        argv += ["--pretrained", args.pretrained]
+    if done is not None:
+        argv.append("--resume")
+    if main(argv) != 0:
+        raise SystemExit(f"recipe_levers: training {out} failed")
+
+
+def score(out: Path, val, tta: str) -> dict:
+    from fsjax import checkpoint, evaluate
+    from fsjax.model import FreespaceNet
+
+    config, variables, meta = checkpoint.load_for_inference(out)
+    metrics = evaluate.evaluate(FreespaceNet(config), variables, val.frames, val.labels, tta=tta)
+    return dict(metrics, weights=meta["weights"])
+
+
+def summary_table(rows: list) -> str:
+    """Mean ± sample std over seeds per lever, and the difference from the paper recipe."""
+    by_lever: dict = {}
+    for row in rows:
+        by_lever.setdefault(row["lever"], []).append(row)
+    paper = by_lever.get("paper")
+    base = statistics.mean(r["iou_free"] for r in paper) if paper else None
+    lines = ["| lever | seeds | leave-out freespace IoU (%) | mIoU (%) | false free (%) | "
+             "false free, bottom third (%) | Δ IoU vs paper (points) |",
+             "|---|---|---|---|---|---|---|"]
+    for lever, group in by_lever.items():
+        cells = []
+        for key in METRICS:
+            values = [100 * r[key] for r in group]
+            spread = statistics.stdev(values) if len(values) > 1 else 0.0
+            cells.append(f"{statistics.mean(values):.1f} ± {spread:.1f}")
+        mean = statistics.mean(r["iou_free"] for r in group)
+        delta = f"{100 * (mean - base):+.1f}" if base is not None else "–"
+        lines.append(f"| {lever} | {len(group)} | {' | '.join(cells)} | {delta} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from fsjax.data.spec import load_dataset
+    from fsjax.errors import FsjaxError
+
+    runs = Path(args.runs)
+    levers = list(args.levers or (QUICK_LEVERS if args.quick else LEVERS))
+    if args.quick:
+        args.epochs, args.samples_per_epoch, args.batch_size, args.size = 1, 4, 2, 32
+        args.seeds, args.pretrained = args.seeds[:1], ""
+        spec = quick_dataset(runs / "quick_data")
+    else:
+        spec = args.data or f"camvid:{args.camvid}?holdout={args.holdout}"
+    try:
+        val = load_dataset(spec, "val")
+    except FsjaxError as error:
+        print(f"recipe_levers: {error}", file=sys.stderr)
+        return 2
+    cache = runs / "scores.json"
+    scores = json.loads(cache.read_text()) if cache.exists() else {}
+    budget = f"{args.epochs}x{args.samples_per_epoch}b{args.batch_size}s{args.size}"
+    rows = []
+    for lever in levers:
+        flags, tta, source = LEVERS[lever]
+        for seed in args.seeds:
+            run = runs / budget / (source or lever) / f"seed{seed}"
+            key = f"{spec}|{budget}|{lever}|{seed}"
+            if key not in scores:
+                train_run(spec, run, LEVERS[source][0] if source else flags, seed, args)
+                scores[key] = score(run, val, tta)
+                runs.mkdir(parents=True, exist_ok=True)
+                cache.write_text(json.dumps(scores, indent=2))  # after each run: resumable
+            rows.append(dict(scores[key], lever=lever, seed=seed))
+    table = summary_table(rows)
+    print(table)
+    body = "\n".join([
+        "## Recipe levers on a held-out sequence (issue 19)", "",
+        f"Each lever alone, trained on `{spec}` (train split: the other sequences) at "
+        f"{args.epochs} epochs x {args.samples_per_epoch} frames, batch {args.batch_size}, "
+        f"size {args.size}, {'no' if not args.pretrained else 'ImageNet'} backbone; scored on "
+        f"every frame of the held-out group ({len(val)} frames), final weights (EMA where kept), "
+        f"no validation during training. Mean ± sample standard deviation over seeds "
+        f"{', '.join(map(str, args.seeds))}.", "", table, "",
+        common.provenance("recipe_levers.py", argv)])
+    common.write_section(Path(args.results), "recipe_levers", body)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
