@@ -6,9 +6,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fsjax.data import augment as aug
+import importlib
+
 from fsjax.data.augment import AugmentConfig, augment, augment_batch, no_augmentation
 from fsjax.errors import FsjaxError
+
+aug = importlib.import_module("fsjax.data.augment")  # fsjax.data.augment is also a function
 
 RNG = np.random.default_rng(0)
 IMAGE = jnp.asarray(RNG.uniform(0, 255, (16, 24, 3)), jnp.float32)
