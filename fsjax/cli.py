@@ -70,13 +70,16 @@ def _train(args) -> int:
     if jax.process_index() == 0:
         _check_writable(out)
     train_config = TrainConfig(epochs=args.epochs, samples_per_epoch=args.samples_per_epoch,
-                               batch_size=args.batch_size, learning_rate=args.lr, loss=args.loss,
+                               batch_size=args.batch_size, learning_rate=args.lr,
                                seed=args.seed, augment=not args.no_augment,
                                checkpoint_every=args.checkpoint_every, keep=args.keep,
                                eval_every=args.eval_every)
+    from fsjax import recipes
+    train_config, augment_config = recipes.configs_from_args(args, train_config)
     started = time.perf_counter()
     result = train.train_and_evaluate(
         args.data, out, _model_config_from_args(args, args.size), train_config,
+        augment_config=augment_config,
         val_data=args.val_data, val_split=args.val_split, pretrained=args.pretrained,
         init=args.init, resume=args.resume, fsdp=args.fsdp, stop_at_step=args.stop_at_step,
         log_every=args.log_every)
@@ -94,7 +97,8 @@ def cmd_eval(args) -> int:
     from fsjax import runtime
     from fsjax.model import FreespaceNet
 
-    model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
+    model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint),
+                                                                  ema=not args.trained_weights)
     dataset = load_dataset(args.data, args.split)
     predictor = runtime.predictor_from_args(args, model_config, variables, meta, log=_note)
     from tqdm import tqdm
@@ -102,7 +106,7 @@ def cmd_eval(args) -> int:
     metrics = evaluate.evaluate(net, variables, dataset.frames, dataset.labels,
                                 batch_size=args.batch_size,
                                 progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)),
-                                confusion_fn=evaluate.make_confusion_fn(net, predictor.apply))
+                                confusion_fn=evaluate.make_confusion_fn(net, predictor.apply, args.tta))
     metrics.update(runtime=predictor.runtime, precision=predictor.precision)
     if args.json:
         print(json.dumps(metrics))
@@ -279,7 +283,6 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--samples-per-epoch", type=_positive, default=200, help="frames per epoch (paper 200)")
     tr.add_argument("--batch-size", type=_positive, default=16, help="batch size (paper 16)")
     tr.add_argument("--lr", type=float, default=6e-4, help="initial learning rate (paper 0.0006)")
-    tr.add_argument("--loss", choices=("bce", "softmax_ce"), default="bce", help="loss (paper: bce)")
     tr.add_argument("--pretrained", metavar="TFLITE", help="ImageNet MobileNetV2 .tflite for the backbone")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
     tr.add_argument("--seed", type=_non_negative, default=0, help="seed of init, batch order, augmentation")
@@ -305,6 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--distributed", action="store_true",
                     help="start jax.distributed even without settings (TPU pods: JAX finds them itself)")
     _add_model_flags(tr)
+    from fsjax import recipes
+    recipes.add_recipe_arguments(tr)
     tr.set_defaults(run=cmd_train)
 
     ev = commands.add_parser("eval", help="metrics of a checkpoint on a dataset split")
@@ -342,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     inf.add_argument("--max-frames", type=_positive, help="stop after N frames (a camera runs until Ctrl-C)")
     inf.add_argument("--max-side", type=_positive, default=2048,
                      help="shrink frames whose longer side exceeds this on read (default 2048)")
+    recipes.add_inference_arguments(inf)
     inf.add_argument("--blur-scale", type=float, default=1.0,
                      help="point intensity = blur factor x this (default 1)")
     add_runtime_arguments(inf)

@@ -45,6 +45,8 @@ class InferOptions:
     calibration: str | None = None  # int8: dataset spec of the calibration frames
     export_cache: str | None = None
     runtime_threads: int | None = None
+    tta: str = "none"  # "flip": average with the mirrored frame (2x the network)
+    trained_weights: bool = False  # True: the trained weights even where an EMA was kept
 
 
 def _batches(stream, batch_size: int):
@@ -76,7 +78,8 @@ def run(options: InferOptions) -> dict:
     from fsjax.outputs import InferWriters
     from fsjax.ros.messages import points_to_scan
 
-    model_config, variables, meta = checkpoint.load_for_inference(Path(options.checkpoint))
+    model_config, variables, meta = checkpoint.load_for_inference(Path(options.checkpoint),
+                                                                  ema=not options.trained_weights)
     predictor = runtime.predictor_from_args(options, model_config, variables, meta,
                                             log=lambda line: print(f"fsjax: {line}", file=sys.stderr))
     kind, stream = frames_lib.open_frames(options.input, max_side=options.max_side,
@@ -94,7 +97,8 @@ def run(options: InferOptions) -> dict:
     InferWriters.check_new(out, options.bag)
     run = pipeline.freeze(pipeline.make_pipeline(model_config, camera, options.border,
                                                  options.points, options.blur_scale,
-                                                 network=predictor.apply), variables)
+                                                 network=predictor.apply, tta=options.tta),
+                          variables)
     total = options.max_frames  # video, camera: length unknown
     if kind in ("image", "folder"):
         count = 1 if kind == "image" else len(frames_lib.image_files(options.input))

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from fsjax import border as border_lib
-from fsjax import geometry, preprocess
+from fsjax import geometry, preprocess, tta as tta_lib
 from fsjax.config import DISTORTION_COEFFICIENTS, CameraConfig, ModelConfig
 from fsjax.errors import FsjaxError
 from fsjax.model import FreespaceNet, freespace_map
@@ -78,11 +78,13 @@ def _check_options(method: str, n_points: int, blur_scale: float) -> None:
 
 def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_points: int,
             blur_scale: float, keep: float, frames_undistorted: bool,
-            max_range_px: float | None, apply: Callable | None = None) -> tuple[Callable, Callable]:
+            max_range_px: float | None, apply: Callable | None = None,
+            tta: str = "none") -> tuple[Callable, Callable]:
     """The pipeline's two stages: ``network(variables, frames (B,H,W,3)) -> free (B,S,S) bool``
     on a whole batch, and ``navigate(free (S,S), frame (H,W,3)) -> PipelineOutput`` per frame."""
     _check_options(method, n_points, blur_scale)
-    apply = apply or FreespaceNet(model_config).apply
+    tta_lib.check_tta(tta)
+    model = FreespaceNet(model_config)
     size = model_config.size
 
     def network(variables, frames):
@@ -92,8 +94,8 @@ def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_poin
             raise FsjaxError(f"pipeline: frames are {frames.shape[2]}x{frames.shape[1]} but the "
                              f"camera is calibrated for {camera.width}x{camera.height}; use "
                              f"CameraConfig.scaled_to")
-        image, aux = preprocess.preprocess(frames.astype(jnp.uint8), size, keep)
-        return freespace_map(apply(variables, image, aux if model_config.aux else None)) != 0
+        logits = tta_lib.frame_logits(model, variables, frames.astype(jnp.uint8), tta, keep, apply)
+        return freespace_map(logits) != 0
 
     def navigate(free, frame) -> PipelineOutput:
         found = border_lib.border_points(free, method, n_points, max_range_px=max_range_px)
@@ -110,7 +112,8 @@ def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_poin
 def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
                   keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
-                  max_range_px: float | None = None, network: Callable | None = None) -> Callable:
+                  max_range_px: float | None = None, network: Callable | None = None,
+                  tta: str = "none") -> Callable:
     """The single-frame pipeline ``(variables, frame (H, W, 3) uint8) -> PipelineOutput``.
 
     Pure and not jitted. All arguments here are static. To run many frames, use
@@ -129,9 +132,10 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
       network: ``(variables, image, aux) -> logits``, where the network runs (default
         ``FreespaceNet(model_config).apply``; a :class:`fsjax.runtime.Predictor`'s ``apply``
         runs it on another runtime or precision, the rest of the pipeline unchanged).
+      tta: "none" or "flip" (average with the mirrored frame, :mod:`fsjax.tta`; 2x the network).
     """
     network, navigate = _stages(model_config, camera, method, n_points, blur_scale, keep,
-                                frames_undistorted, max_range_px, network)
+                                frames_undistorted, max_range_px, network, tta)
 
     def frame_fn(variables, frame) -> PipelineOutput:
         if frame.ndim != 3 or frame.shape[-1] != 3:
@@ -144,7 +148,8 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
 def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
                   keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
-                  max_range_px: float | None = None, network: Callable | None = None) -> Callable:
+                  max_range_px: float | None = None, network: Callable | None = None,
+                  tta: str = "none") -> Callable:
     """The batched pipeline, jitted: ``(variables, frames (B, H, W, 3) uint8) -> PipelineOutput``
     with a leading ``B`` axis on every field (see :class:`PipelineOutput`); arguments as
     :func:`make_frame_fn`.
@@ -155,7 +160,7 @@ def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str =
     returned function has ``.lower`` for ahead-of-time compilation.
     """
     network, navigate = _stages(model_config, camera, method, n_points, blur_scale, keep,
-                                frames_undistorted, max_range_px, network)
+                                frames_undistorted, max_range_px, network, tta)
     return jax.jit(lambda variables, frames: jax.vmap(navigate)(network(variables, frames), frames))
 
 
