@@ -318,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--split", default="val", choices=("train", "val", "test"), help="split (default val)")
     ev.add_argument("--batch-size", type=_positive, default=8, help="frames per batch (default 8)")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
+    recipes.add_inference_arguments(ev)
     add_runtime_arguments(ev)
     ev.set_defaults(run=cmd_eval)
     inf = commands.add_parser("infer", help="run a checkpoint on images, a video or a camera: "
