@@ -161,7 +161,7 @@ def section(rows: list[dict], command: str, settings: str, seconds: float) -> st
         "project within range) to the nearest true boundary segment. False free: projected "
         "points more than 5 cm past a ledge line or inside a hole -- the costmap would clear "
         "floor over the drop. Scenes: the test split of `synthetic:?seed=S` "
-        "(fsjax/data/synthetic.py); masks at full frame resolution.",
+        "(fsjax/data/synthetic/); masks at full frame resolution.",
         "",
         "Where the large errors come from (checked on 16 of these scenes, 64 points): the "
         "vertical and polar points more than 30 cm off are all pixels on an obstacle's face above "

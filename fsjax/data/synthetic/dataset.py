@@ -1,0 +1,72 @@
+"""Rendered splits as a :class:`~fsjax.data.Dataset` (the ``synthetic`` spec) or a folder."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+
+from fsjax.config import to_dict
+from fsjax.data.dataset import Dataset, SPLITS
+from fsjax.data.synthetic.render import render_batch
+from fsjax.data.synthetic.sampling import sample_scene
+from fsjax.errors import FsjaxError
+
+
+def split_seed(seed: int, split: str, index: int) -> tuple[int, int, int]:
+    """The scene seed of frame ``index`` of ``split``: distinct for every (seed, split, index),
+    so the train, val and test splits never share a scene."""
+    return (int(seed), SPLITS.index(split), int(index))
+
+
+DEFAULT_SIZES = {"train": 64, "val": 16, "test": 16}
+
+
+@functools.lru_cache(maxsize=4)
+def load_synthetic(split: str = "train", seed: int = 0, n: int | None = None, width: int = 480,
+                   height: int = 360, motion_blur: bool = False, fixed_camera: bool = False,
+                   batch: int = 8) -> Dataset:
+    """A :class:`~fsjax.data.Dataset` of ``n`` rendered frames (default DEFAULT_SIZES[split])
+    with 0/1 labels (no ignore); cached, arrays read-only."""
+    if split not in SPLITS:
+        raise FsjaxError(f"synthetic: split {split!r} is not one of {', '.join(SPLITS)}")
+    n = DEFAULT_SIZES[split] if n is None else n
+    seeds = [split_seed(seed, split, i) for i in range(n)]
+    images, labels = [], []
+    for start in range(0, n, batch):
+        frames, _, _ = render_batch(seeds[start:start + batch], width, height, motion_blur,
+                                    boundary=False, fixed_camera=fixed_camera)
+        images.append(np.asarray(frames.rgb))
+        labels.append(np.asarray(frames.free))
+    frames_np, labels_np = np.concatenate(images), np.concatenate(labels)
+    frames_np.setflags(write=False)
+    labels_np.setflags(write=False)
+    names = tuple(f"synthetic_{seed}_{split}_{i:05d}" for i in range(n))
+    source = f"synthetic:?seed={seed}&n={n}&width={width}&height={height} ({split})"
+    return Dataset(frames_np, labels_np, names, source)
+
+
+def write_folder(root, split: str = "test", seed: int = 0, n: int = 16, width: int = 480,
+                 height: int = 360, motion_blur: bool = False, fixed_camera: bool = True) -> Path:
+    """Write a split as a folder dataset (``ROOT/images/*.png``, ``ROOT/masks/*.png`` with
+    255 = free) plus ``ROOT/cameras.json`` (each frame's CameraConfig), for ``folder:ROOT`` and
+    ``fsjax infer --input ROOT/images``. Host side; returns ``ROOT``."""
+    import json
+
+    import cv2
+
+    root = Path(root)
+    data = load_synthetic(split, seed, n, width, height, motion_blur, fixed_camera)
+    seeds = [split_seed(seed, split, i) for i in range(n)]
+    configs = [sample_scene(s, width, height, motion_blur, fixed_camera)[1] for s in seeds]
+    for sub in ("images", "masks"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    for name, frame, label in zip(data.names, data.frames, data.labels):
+        ok = cv2.imwrite(str(root / "images" / f"{name}.png"), frame[..., ::-1])
+        ok &= cv2.imwrite(str(root / "masks" / f"{name}.png"), label * np.uint8(255))
+        if not ok:
+            raise FsjaxError(f"{root}: cannot write synthetic frames there")
+    (root / "cameras.json").write_text(json.dumps(
+        {name: to_dict(c) for name, c in zip(data.names, configs)}, indent=1))
+    return root
