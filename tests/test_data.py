@@ -299,7 +299,7 @@ def test_spec_errors(tmp_path):
         load_dataset("folder:")
     with pytest.raises(FsjaxError, match="split 'validation'"):
         load_dataset(f"folder:{tmp_path}", "validation")
-    assert set(LOADERS) == {"folder", "camvid", "synthetic"}
+    assert set(LOADERS) == {"folder", "camvid", "nyu", "synthetic"}
 
 
 # --------------------------------------------------------------------------- prepare

@@ -3,6 +3,9 @@
 * ``folder:PATH`` - ``PATH/images`` + ``PATH/masks`` (see :mod:`fsjax.data.folder`).
 * ``camvid:PATH`` - SegNet-layout CamVid, free space = Road; ``camvid:PATH?free=3,4`` lists
   the free classes (here Road and Pavement).
+* ``nyu:PATH`` - NYU Depth V2's labelled frames, official split, free space = floor
+  (:mod:`fsjax.data.nyu`); ``nyu:PATH?floor_mat=1&min_floor=0.05`` also frees floor mats and
+  keeps only frames with at least 5 % floor.
 * ``synthetic`` - procedural scenes rendered on the fly (:mod:`fsjax.data.synthetic`);
   ``synthetic:?seed=1&n=200&width=480&height=360&blur=1``: ``n`` frames per split (default
   64 train, 16 val/test), each split drawn from its own seeds; ``blur=1`` adds motion blur,
@@ -39,6 +42,21 @@ def _camvid(location: str, options: Mapping[str, str], split: str) -> Dataset:
     return load_camvid(_required_path("camvid", location), split, free)
 
 
+def _nyu(location: str, options: Mapping[str, str], split: str) -> Dataset:
+    from fsjax.data.nyu import load_nyu
+
+    _check_options("nyu", options, ("floor_mat", "min_floor"))
+    floor_mat = options.get("floor_mat", "0")
+    if floor_mat not in ("0", "1"):
+        raise FsjaxError(f"nyu: option 'floor_mat={floor_mat}' must be 0 or 1")
+    try:
+        min_floor = float(options.get("min_floor", "0"))
+    except ValueError:
+        raise FsjaxError(f"nyu: option 'min_floor={options['min_floor']}' must be a number "
+                         f"in [0, 1), e.g. min_floor=0.05") from None
+    return load_nyu(_required_path("nyu", location), split, floor_mat == "1", min_floor)
+
+
 def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset:
     # Imported here: the renderer pulls in fsjax.geometry, which the file readers do not need.
     from fsjax.data.synthetic import load_synthetic
@@ -68,9 +86,11 @@ def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset
 LOADERS: dict[str, Callable[[str, Mapping[str, str], str], Dataset]] = {
     "folder": _folder,
     "camvid": _camvid,
+    "nyu": _nyu,
     "synthetic": _synthetic,
 }
-USAGE = "folder:PATH, camvid:PATH[?free=3,4], synthetic[:?seed=S&n=N&width=W&height=H]"
+USAGE = ("folder:PATH, camvid:PATH[?free=3,4], nyu:PATH[?floor_mat=1&min_floor=0.05], "
+         "synthetic[:?seed=S&n=N&width=W&height=H]")
 
 
 def load_dataset(spec: str, split: str = "train") -> Dataset:

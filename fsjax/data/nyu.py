@@ -1,0 +1,100 @@
+"""NYU Depth V2's 1449 labelled frames (Silberman et al., ECCV 2012: real Kinect photos of
+homes, offices and kitchens; research use), a real indoor check for freespace.
+
+Layout (what ``markshih91/refinenet_pytorch``'s ``data/`` folder holds, plus the official
+split file ``splits.mat`` of ``h-0-0/nyuv2-meta-data``)::
+
+    ROOT/nyu_images/N.jpg      RGB, 640x480, N = 0..1448
+    ROOT/nyu_labels40/N.png    40-class labels, 0-based (0 wall, 1 floor, ..., 19 floor mat)
+    ROOT/splits.mat            trainNdxs (795) and testNdxs (654), 1-based frame numbers
+
+Free space is the floor class (plus floor mats with ``floor_mat=True``); every other class is
+an obstacle. These label maps fold NYU's unlabelled pixels into "otherprop" (39), so they count
+as obstacles here. NYU has no validation split: "val" reads the test frames.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from fsjax.data.dataset import FREE, OBSTACLE, SPLITS, Dataset
+from fsjax.data.decode import decode_pairs
+from fsjax.data.files import pair_by_stem, raise_if_problems, relative_to
+from fsjax.errors import FsjaxError
+
+FLOOR, FLOOR_MAT = 1, 19
+CLASSES = 40
+
+
+def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
+             min_floor: float = 0.0) -> Dataset:
+    """One official split of NYU Depth V2's labelled frames as a :class:`Dataset`.
+
+    Args:
+      root: the folder of the module docstring's layout.
+      split: "train" (795 frames), "test" (654) or "val" (the test frames).
+      floor_mat: floor mats are free too.
+      min_floor: keep only frames whose free share is at least this (0..1), e.g. 0.05 to
+        leave out frames that show hardly any floor.
+
+    Raises:
+      FsjaxError: bad split or option, or listing every problem with the files.
+    """
+    if split not in SPLITS:
+        raise FsjaxError(f"nyu: unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+    if not 0.0 <= min_floor < 1.0:
+        raise FsjaxError(f"nyu: option 'min_floor={min_floor}' must be in [0, 1)")
+    root = Path(root).expanduser().resolve()
+    where = f"nyu dataset {root}"
+    if not root.is_dir():
+        raise_if_problems(where, ["missing folder" if not root.exists() else "not a folder"])
+    wanted = set(_split_frames(root, "train" if split == "train" else "test"))
+    show = relative_to(root)
+    problems: list[str] = []
+    pairs = [p for p in pair_by_stem(root / "nyu_images", root / "nyu_labels40", show, problems)
+             if p.name.isdigit() and int(p.name) in wanted]
+    pairs.sort(key=lambda p: int(p.name))
+    if not problems and len(pairs) != len(wanted):
+        problems.append(f"{len(wanted) - len(pairs)} of the {len(wanted)} {split} frames of "
+                        f"splits.mat are missing from nyu_images/ and nyu_labels40/")
+    decoded = decode_pairs(pairs, read_class_map, show, problems, description=f"nyu {split}")
+    raise_if_problems(where, problems)
+    frames, classes = decoded
+    table = np.full(256, OBSTACLE, np.uint8)
+    table[[FLOOR, FLOOR_MAT] if floor_mat else [FLOOR]] = FREE
+    labels = table[classes]
+    keep = (labels == FREE).mean(axis=(1, 2)) >= min_floor
+    frames, labels = frames[keep], np.ascontiguousarray(labels[keep])
+    for array in (frames, labels):
+        array.setflags(write=False)
+    names = tuple(p.name for p, k in zip(pairs, keep) if k)
+    options = f"?floor_mat={int(floor_mat)}&min_floor={min_floor:g}"
+    return Dataset(frames, labels, names, f"nyu:{root}{options} [{split}]")
+
+
+def _split_frames(root: Path, split: str) -> list[int]:
+    """0-based frame numbers of the official ``split`` ("train" or "test")."""
+    path = root / "splits.mat"
+    if not path.is_file():
+        raise FsjaxError(f"{path}: missing (the official split file, from "
+                         f"github.com/h-0-0/nyuv2-meta-data)")
+    import scipy.io
+
+    try:
+        numbers = scipy.io.loadmat(str(path))[f"{split}Ndxs"]
+    except (ValueError, KeyError, OSError) as error:
+        raise FsjaxError(f"{path}: not NYU's splits.mat ({error})") from None
+    return [int(n) - 1 for n in np.asarray(numbers).ravel()]
+
+
+def read_class_map(raw: np.ndarray) -> tuple[Optional[np.ndarray], Optional[str]]:
+    """A raw decoded label map as ``(H, W) uint8`` 0-based class indices, or ``(None, problem)``."""
+    if raw.ndim != 2 or raw.dtype != np.uint8:
+        return None, (f"label map of shape {raw.shape} and type {raw.dtype}; expected a "
+                      f"single-channel 8-bit PNG of classes 0-{CLASSES - 1}")
+    if raw.max() >= CLASSES:
+        return None, f"class value {int(raw.max())} above {CLASSES - 1} (NYU40, 0-based)"
+    return raw, None

@@ -1,0 +1,64 @@
+"""The nyu: reader on a tiny NYU-layout folder built here (the real data stays outside)."""
+
+import cv2
+import numpy as np
+import pytest
+import scipy.io
+
+from fsjax.data.nyu import FLOOR, FLOOR_MAT
+from fsjax.data.spec import load_dataset
+from fsjax.errors import FsjaxError
+
+
+@pytest.fixture()
+def nyu_root(tmp_path):
+    """Four 8x6 frames: 0 and 2 train, 1 and 3 test (1-based in splits.mat, as NYU's)."""
+    (tmp_path / "nyu_images").mkdir()
+    (tmp_path / "nyu_labels40").mkdir()
+    rng = np.random.default_rng(0)
+    for n in range(4):
+        labels = np.zeros((6, 8), np.uint8)          # wall
+        labels[3:] = FLOOR
+        labels[5, :2] = FLOOR_MAT
+        if n == 3:
+            labels[:] = 7                            # no floor at all
+        cv2.imwrite(str(tmp_path / "nyu_images" / f"{n}.jpg"), rng.integers(0, 255, (6, 8, 3), np.uint8))
+        cv2.imwrite(str(tmp_path / "nyu_labels40" / f"{n}.png"), labels)
+    scipy.io.savemat(tmp_path / "splits.mat", {"trainNdxs": np.array([[1], [3]]),
+                                               "testNdxs": np.array([[2], [4]])})
+    return tmp_path
+
+
+def test_floor_is_free_on_the_official_split(nyu_root):
+    test = load_dataset(f"nyu:{nyu_root}", "test")
+    assert test.names == ("1", "3")
+    assert test.frames.shape == (2, 6, 8, 3)
+    expected = np.zeros((6, 8), np.uint8)
+    expected[3:] = 1
+    expected[5, :2] = 0                               # a floor mat is not free by default
+    np.testing.assert_array_equal(test.labels[0], expected)
+    assert not test.labels[1].any()
+    assert load_dataset(f"nyu:{nyu_root}", "train").names == ("0", "2")
+    assert load_dataset(f"nyu:{nyu_root}", "val").names == ("1", "3")
+
+
+def test_floor_mat_and_min_floor_options(nyu_root):
+    with_mats = load_dataset(f"nyu:{nyu_root}?floor_mat=1", "test")
+    assert with_mats.labels[0][5, :2].all() and with_mats.labels[0][3:].all()
+    floored = load_dataset(f"nyu:{nyu_root}?min_floor=0.05", "test")
+    assert floored.names == ("1",)
+
+
+def test_bad_options_and_files_are_one_line_errors(nyu_root, tmp_path_factory):
+    with pytest.raises(FsjaxError, match="floor_mat=2"):
+        load_dataset(f"nyu:{nyu_root}?floor_mat=2")
+    with pytest.raises(FsjaxError, match="min_floor"):
+        load_dataset(f"nyu:{nyu_root}?min_floor=x")
+    with pytest.raises(FsjaxError, match="unknown option"):
+        load_dataset(f"nyu:{nyu_root}?free=3")
+    cv2.imwrite(str(nyu_root / "nyu_labels40" / "1.png"), np.full((6, 8), 45, np.uint8))
+    with pytest.raises(FsjaxError, match="class value 45"):
+        load_dataset(f"nyu:{nyu_root}", "test")
+    (nyu_root / "splits.mat").unlink()
+    with pytest.raises(FsjaxError, match="splits.mat: missing"):
+        load_dataset(f"nyu:{nyu_root}", "test")
