@@ -59,13 +59,13 @@ On CPU, pixels are traced in chunks of 16384 rays and frames one after another (
 there than one vmap over everything); on accelerators the whole batch is one vmap.
 
 Modules: :mod:`.scene` (the arrays), :mod:`.sampling` (random scenes), :mod:`.raycast`,
-:mod:`.shading`, :mod:`.boundary`, :mod:`.render`, :mod:`.dataset`.
+:mod:`.shading`, :mod:`.boundary`, :mod:`.rendering`, :mod:`.dataset`.
 """
 
 from fsjax.data.synthetic.boundary import Boundary, scene_boundary
 from fsjax.data.synthetic.dataset import DEFAULT_SIZES, load_synthetic, split_seed, write_folder
 from fsjax.data.synthetic.raycast import drivable, dropoff_penetration
-from fsjax.data.synthetic.render import RenderedFrame, cameras, render, render_batch
+from fsjax.data.synthetic.rendering import RenderedFrame, cameras, render, render_batch
 from fsjax.data.synthetic.sampling import sample_camera, sample_scene
 from fsjax.data.synthetic.scene import (BOX, EDGE_COUNT, EDGE_SAMPLES, EDGE_SPACING_M, FLOOR,
                                         FLOOR_CARPET, FLOOR_TILES, FLOOR_WOOD, FREE_SIDE_M,
