@@ -204,15 +204,15 @@ def _train(args) -> int:
 def cmd_eval(args) -> int:
     """Evaluate a checkpoint on a dataset split at the labels' native resolution."""
     from fsjax import checkpoint, evaluate
-    from fsjax.data.spec import load_dataset
+    from fsjax.data.spec import load_dataset_by_size
     from fsjax.model import FreespaceNet
 
     model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
-    dataset = load_dataset(args.data, args.split)
+    datasets = load_dataset_by_size(args.data, args.split)  # frames of mixed sizes: one per size
     from tqdm import tqdm
-    metrics = evaluate.evaluate(FreespaceNet(model_config), variables, dataset.frames, dataset.labels,
-                                batch_size=args.batch_size,
-                                progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)))
+    metrics = evaluate.evaluate_by_size(FreespaceNet(model_config), variables, datasets,
+                                        batch_size=args.batch_size,
+                                        progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)))
     if args.json:
         print(json.dumps(metrics))
     else:

@@ -8,7 +8,7 @@ back through the resize and the bottom-2/3 crop, and the top third counts as not
 
 from __future__ import annotations
 
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -100,6 +100,25 @@ def evaluate(model: FreespaceNet, variables, frames: np.ndarray, labels: np.ndar
     Returns the :data:`METRIC_NAMES` metrics plus ``n_images``.
     """
     confusion_fn = confusion_fn or make_confusion_fn(model)
+    result = metrics_from_confusion(
+        _confusion_total(confusion_fn, variables, frames, labels, batch_size, progress))
+    result["n_images"] = int(len(frames))
+    return result
+
+
+def evaluate_by_size(model: FreespaceNet, variables, datasets: Sequence, batch_size: int = 8,
+                     progress: Callable[[Iterable], Iterable] | None = None) -> dict:
+    """:func:`evaluate` over datasets of different frame sizes (``load_dataset_by_size``):
+    each frame is scored at its own native resolution and the confusion counts are summed."""
+    confusion_fn = make_confusion_fn(model)
+    total = sum(_confusion_total(confusion_fn, variables, d.frames, d.labels, batch_size, progress)
+                for d in datasets)
+    result = metrics_from_confusion(total)
+    result["n_images"] = int(sum(len(d.frames) for d in datasets))
+    return result
+
+
+def _confusion_total(confusion_fn, variables, frames, labels, batch_size, progress) -> np.ndarray:
     total = np.zeros((2, 2), np.int64)
     starts = range(0, len(frames), batch_size)
     for start in (progress(starts) if progress else starts):
@@ -111,6 +130,4 @@ def evaluate(model: FreespaceNet, variables, frames: np.ndarray, labels: np.ndar
             batch_labels = np.concatenate(
                 [batch_labels, np.full((missing,) + labels.shape[1:], IGNORE, labels.dtype)])
         total += np.asarray(confusion_fn(variables, batch_frames, batch_labels), np.int64)
-    result = metrics_from_confusion(total)
-    result["n_images"] = int(len(frames))
-    return result
+    return total

@@ -159,12 +159,35 @@ def _decode_one(pair: Pair, read_mask: MaskReader, show: Callable[[Path], str]):
     return frame, mask, problems
 
 
-def _decode_all(pairs, read_mask, show, problems, description) -> Optional[Decoded]:
+def decode_pairs_by_size(pairs: Sequence[Pair], read_mask: MaskReader,
+                         show: Callable[[Path], str], problems: list[str],
+                         description: str = "frames") -> list[tuple[list[int], Decoded]]:
+    """Like :func:`decode_pairs`, but the frames may differ in size (users' own photos): one
+    ``(indices into pairs, (frames, masks))`` group per frame size, in order of first
+    appearance; ``[]`` when a problem was found. Not cached."""
+    results = _decode_each(pairs, read_mask, show, description)
+    found = [problem for _, _, pair_problems in results for problem in pair_problems]
+    problems.extend(found)
+    if found or not pairs:
+        return []
+    groups: dict[tuple, list[int]] = {}
+    for i, (frame, _, _) in enumerate(results):
+        groups.setdefault(frame.shape[:2], []).append(i)
+    return [(indices, (np.stack([results[i][0] for i in indices]),
+                       np.stack([results[i][1] for i in indices])))
+            for indices in groups.values()]
+
+
+def _decode_each(pairs, read_mask, show, description) -> list:
     threads = max(1, min(MAX_THREADS, os.cpu_count() or 1, len(pairs)))
     with concurrent.futures.ThreadPoolExecutor(threads) as pool:
-        results = list(tqdm(pool.map(lambda pair: _decode_one(pair, read_mask, show), pairs),
-                            total=len(pairs), desc=f"decoding {description}", unit="frame",
-                            disable=None, leave=False))
+        return list(tqdm(pool.map(lambda pair: _decode_one(pair, read_mask, show), pairs),
+                         total=len(pairs), desc=f"decoding {description}", unit="frame",
+                         disable=None, leave=False))
+
+
+def _decode_all(pairs, read_mask, show, problems, description) -> Optional[Decoded]:
+    results = _decode_each(pairs, read_mask, show, description)
     found = [problem for _, _, pair_problems in results for problem in pair_problems]
     sizes = collections.Counter(frame.shape[:2] for frame, _, _ in results if frame is not None)
     if sizes:

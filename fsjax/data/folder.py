@@ -14,7 +14,7 @@ from typing import Optional
 import numpy as np
 
 from fsjax.data.dataset import Dataset
-from fsjax.data.decode import decode_pairs
+from fsjax.data.decode import decode_pairs, decode_pairs_by_size
 from fsjax.data.files import pair_by_stem, raise_if_problems, relative_to
 
 
@@ -28,6 +28,29 @@ def load_folder(root: str | Path, split: str = "train") -> Dataset:
         mask or mask without frame, unreadable file, colour or non-binary mask, frame or
         mask of another size).
     """
+    root, base, where, show, pairs, problems = _folder_pairs(root, split)
+    decoded = decode_pairs(pairs, read_binary_mask, show, problems, description=str(base))
+    raise_if_problems(where, problems)
+    frames, labels = decoded
+    return Dataset(frames, labels, tuple(p.name for p in pairs), f"folder:{root} [{split}]")
+
+
+def load_folder_by_size(root: str | Path, split: str = "train") -> list[Dataset]:
+    """:func:`load_folder` for a folder whose frames may differ in size: one :class:`Dataset`
+    per frame size (for evaluation, each frame at its own resolution)."""
+    root, base, where, show, pairs, problems = _folder_pairs(root, split)
+    groups = decode_pairs_by_size(pairs, read_binary_mask, show, problems, description=str(base))
+    raise_if_problems(where, problems)
+    for _, arrays in groups:
+        for array in arrays:
+            array.setflags(write=False)
+    return [Dataset(frames, labels, tuple(pairs[i].name for i in indices),
+                    f"folder:{root} [{split}, {frames.shape[2]}x{frames.shape[1]}]")
+            for indices, (frames, labels) in groups]
+
+
+def _folder_pairs(root, split):
+    """The resolved root, split folder, error prefix, path formatter, pairs and problems."""
     root = Path(root).expanduser().resolve()
     where = f"folder dataset {root}"
     show = relative_to(root)
@@ -42,10 +65,7 @@ def load_folder(root: str | Path, split: str = "train") -> Dataset:
             raise_if_problems(where, [f"no '{split}' split: found split folders "
                                       f"{', '.join(splits)} but no {split}/"])
     pairs = pair_by_stem(base / "images", base / "masks", show, problems)
-    decoded = decode_pairs(pairs, read_binary_mask, show, problems, description=str(base))
-    raise_if_problems(where, problems)
-    frames, labels = decoded
-    return Dataset(frames, labels, tuple(p.name for p in pairs), f"folder:{root} [{split}]")
+    return root, base, where, show, pairs, problems
 
 
 def read_binary_mask(raw: np.ndarray) -> tuple[Optional[np.ndarray], Optional[str]]:

@@ -21,7 +21,7 @@ from typing import Callable, Mapping
 
 from fsjax.data.camvid import load_camvid
 from fsjax.data.dataset import SPLITS, Dataset
-from fsjax.data.folder import load_folder
+from fsjax.data.folder import load_folder, load_folder_by_size
 from fsjax.errors import FsjaxError
 
 
@@ -111,6 +111,17 @@ def load_dataset(spec: str, split: str = "train") -> Dataset:
     if scheme not in LOADERS:
         raise FsjaxError(f"dataset {spec!r}: unknown kind {scheme!r}; known: {USAGE}")
     return LOADERS[scheme](location, _parse_options(spec, query), split)
+
+
+def load_dataset_by_size(spec: str, split: str = "test") -> list[Dataset]:
+    """:func:`load_dataset`, but a ``folder:`` dataset may hold frames of several sizes: one
+    :class:`Dataset` per size (other kinds: a list of one)."""
+    scheme, _, rest = spec.partition(":")
+    location, _, query = rest.partition("?")
+    if scheme != "folder" or split not in SPLITS:
+        return [load_dataset(spec, split)]
+    _check_options("folder", _parse_options(spec, query), ())
+    return load_folder_by_size(_required_path("folder", location), split)
 
 
 def _parse_options(spec: str, query: str) -> dict[str, str]:
