@@ -8,9 +8,18 @@ split file ``splits.mat`` of ``h-0-0/nyuv2-meta-data``)::
     ROOT/nyu_labels40/N.png    40-class labels, 0-based (0 wall, 1 floor, ..., 19 floor mat)
     ROOT/splits.mat            trainNdxs (795) and testNdxs (654), 1-based frame numbers
 
+Getting it (about 70 MB; keep it outside the repository)::
+
+    git clone --depth 1 https://github.com/markshih91/refinenet_pytorch /tmp/refinenet
+    mkdir -p ~/data/nyu && mv /tmp/refinenet/data/nyu_images /tmp/refinenet/data/nyu_labels40 ~/data/nyu/
+    curl -L -o ~/data/nyu/splits.mat https://github.com/h-0-0/nyuv2-meta-data/raw/HEAD/splits.mat
+    fsjax eval --checkpoint RUN --data "nyu:$HOME/data/nyu?min_floor=0.05" --split test
+
 Free space is the floor class (plus floor mats with ``floor_mat=True``); every other class is
 an obstacle. These label maps fold NYU's unlabelled pixels into "otherprop" (39), so they count
-as obstacles here. NYU has no validation split: "val" reads the test frames.
+as obstacles here (checked against the 1-based test labels of h-0-0/nyuv2-meta-data, which
+are mirrored left-right and keep 0 = unlabelled). NYU has no validation split: "val" reads
+the test frames.
 """
 
 from __future__ import annotations
