@@ -93,20 +93,20 @@ def _train(args) -> int:
 def cmd_eval(args) -> int:
     """Evaluate a checkpoint on a dataset split at the labels' native resolution."""
     from fsjax import checkpoint, evaluate
-    from fsjax.data.spec import load_dataset
     from fsjax import runtime
+    from fsjax.data.spec import load_dataset_by_size
     from fsjax.model import FreespaceNet
 
     model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint),
                                                                   ema=not args.trained_weights)
-    dataset = load_dataset(args.data, args.split)
+    datasets = load_dataset_by_size(args.data, args.split)  # frames of mixed sizes: one per size
     predictor = runtime.predictor_from_args(args, model_config, variables, meta, log=_note)
     from tqdm import tqdm
     net = FreespaceNet(model_config)
-    metrics = evaluate.evaluate(net, variables, dataset.frames, dataset.labels,
-                                batch_size=args.batch_size,
-                                progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)),
-                                confusion_fn=evaluate.make_confusion_fn(net, predictor.apply, args.tta))
+    metrics = evaluate.evaluate_by_size(
+        net, variables, datasets, batch_size=args.batch_size,
+        progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)),
+        confusion_fn=evaluate.make_confusion_fn(net, predictor.apply, args.tta))
     metrics.update(runtime=predictor.runtime, precision=predictor.precision)
     if args.json:
         print(json.dumps(metrics))

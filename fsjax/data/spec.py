@@ -7,6 +7,9 @@
   out (:mod:`fsjax.data.holdout`): train = the train frames whose names start with none of the
   prefixes, val = every train or val frame whose name starts with one (CamVid:
   ``camvid:PATH?holdout=0016E5`` validates on a sequence the model never saw). No test split.
+* ``nyu:PATH`` - NYU Depth V2's labelled frames, official split, free space = floor
+  (:mod:`fsjax.data.nyu`); ``nyu:PATH?floor_mat=1&min_floor=0.05`` also frees floor mats and
+  keeps only frames with at least 5 % floor.
 * ``synthetic`` - procedural scenes rendered on the fly (:mod:`fsjax.data.synthetic`);
   ``synthetic:?seed=1&n=200&width=480&height=360&blur=1``: ``n`` frames per split (default
   64 train, 16 val/test), each split drawn from its own seeds; ``blur=1`` adds motion blur,
@@ -24,7 +27,7 @@ from typing import Callable, Mapping
 from fsjax.data import holdout
 from fsjax.data.camvid import load_camvid
 from fsjax.data.dataset import SPLITS, Dataset
-from fsjax.data.folder import load_folder
+from fsjax.data.folder import load_folder, load_folder_by_size
 from fsjax.errors import FsjaxError
 
 
@@ -62,6 +65,21 @@ def _camvid(location: str, options: Mapping[str, str], split: str) -> Dataset:
                              load_camvid(root, "val", free))
 
 
+def _nyu(location: str, options: Mapping[str, str], split: str) -> Dataset:
+    from fsjax.data.nyu import load_nyu
+
+    _check_options("nyu", options, ("floor_mat", "min_floor"))
+    floor_mat = options.get("floor_mat", "0")
+    if floor_mat not in ("0", "1"):
+        raise FsjaxError(f"nyu: option 'floor_mat={floor_mat}' must be 0 or 1")
+    try:
+        min_floor = float(options.get("min_floor", "0"))
+    except ValueError:
+        raise FsjaxError(f"nyu: option 'min_floor={options['min_floor']}' must be a number "
+                         f"in [0, 1), e.g. min_floor=0.05") from None
+    return load_nyu(_required_path("nyu", location), split, floor_mat == "1", min_floor)
+
+
 def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset:
     # Imported here: the renderer pulls in fsjax.geometry, which the file readers do not need.
     from fsjax.data.synthetic import load_synthetic
@@ -91,9 +109,11 @@ def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset
 LOADERS: dict[str, Callable[[str, Mapping[str, str], str], Dataset]] = {
     "folder": _folder,
     "camvid": _camvid,
+    "nyu": _nyu,
     "synthetic": _synthetic,
 }
-USAGE = "folder:PATH[?holdout=P], camvid:PATH[?free=3,4&holdout=P], synthetic[:?seed=S&n=N&width=W&height=H]"
+USAGE = ("folder:PATH[?holdout=P], camvid:PATH[?free=3,4&holdout=P], "
+         "nyu:PATH[?floor_mat=1&min_floor=0.05], synthetic[:?seed=S&n=N&width=W&height=H]")
 
 
 def load_dataset(spec: str, split: str = "train") -> Dataset:
@@ -114,6 +134,17 @@ def load_dataset(spec: str, split: str = "train") -> Dataset:
     if scheme not in LOADERS:
         raise FsjaxError(f"dataset {spec!r}: unknown kind {scheme!r}; known: {USAGE}")
     return LOADERS[scheme](location, _parse_options(spec, query), split)
+
+
+def load_dataset_by_size(spec: str, split: str = "test") -> list[Dataset]:
+    """:func:`load_dataset`, but a ``folder:`` dataset may hold frames of several sizes: one
+    :class:`Dataset` per size (other kinds: a list of one)."""
+    scheme, _, rest = spec.partition(":")
+    location, _, query = rest.partition("?")
+    if scheme != "folder" or split not in SPLITS:
+        return [load_dataset(spec, split)]
+    _check_options("folder", _parse_options(spec, query), ())
+    return load_folder_by_size(_required_path("folder", location), split)
 
 
 def _parse_options(spec: str, query: str) -> dict[str, str]:
