@@ -509,3 +509,21 @@ def format_row(row: dict) -> str:
     if "ratio" in row:
         text += f"  fsjax/peer {row['ratio']:.2f}x"
     return text
+
+
+def header_lines(threads: int, repeats: int) -> list[str]:
+    """What ``fsjax bench`` prints first: the machine, the library versions, the method."""
+    machine = machine_info()
+    return [f"fsjax bench on {machine['cpu']} ({machine['cores']} cores; "
+            f"{' '.join(machine['cpu_features'])})",
+            "versions: " + ", ".join(f"{k} {v}" for k, v in machine["versions"].items()),
+            f"threads: XLA uses all {threads} cores; torch.set_num_threads({threads}); onnxruntime "
+            f"intra_op_num_threads={threads}. Median of {repeats} runs after a first (compile) call; "
+            f"ratio = fsjax time / peer time (below 1: fsjax faster)"]
+
+
+def format_target(check: dict) -> str:
+    """One target check of :func:`check_targets` as a line."""
+    return (f"target {check['task']} {check['dtype']} {check['size']} b{check['batch']} vs "
+            f"{check['peer']}: {check['ratio']:.2f}x (limit {check['limit']:.1f}x) "
+            f"{'met' if check['met'] else 'NOT met'}")

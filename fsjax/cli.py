@@ -92,27 +92,16 @@ def _train(args) -> int:
 
 def cmd_eval(args) -> int:
     """Evaluate a checkpoint on a dataset split at the labels' native resolution."""
-    from fsjax import checkpoint, evaluate
-    from fsjax import runtime
-    from fsjax.data.spec import load_dataset_by_size
-    from fsjax.model import FreespaceNet
+    from fsjax import evaluate
 
-    model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint),
-                                                                  ema=not args.trained_weights)
-    datasets = load_dataset_by_size(args.data, args.split)  # frames of mixed sizes: one per size
-    predictor = runtime.predictor_from_args(args, model_config, variables, meta, log=_note)
-    from tqdm import tqdm
-    net = FreespaceNet(model_config)
-    metrics = evaluate.evaluate_by_size(
-        net, variables, datasets, batch_size=args.batch_size,
-        progress=None if args.json else (lambda it: tqdm(it, desc="eval", file=sys.stderr)),
-        confusion_fn=evaluate.make_confusion_fn(net, predictor.apply, args.tta))
-    metrics.update(runtime=predictor.runtime, precision=predictor.precision)
+    metrics = evaluate.evaluate_checkpoint(args.checkpoint, args.data, args.split, args,
+                                           batch_size=args.batch_size, tta=args.tta,
+                                           ema=not args.trained_weights, progress=not args.json)
     if args.json:
         print(json.dumps(metrics))
     else:
         for key, value in metrics.items():
-            print(f"{key:>15}  {value:.4f}" if isinstance(value, float) else f"{key:>15}  {value}")
+            print(f"{key:>17}  {value:.4f}" if isinstance(value, float) else f"{key:>17}  {value}")
     return 0
 
 
@@ -144,25 +133,14 @@ def cmd_bench(args) -> int:
     threads = os.cpu_count() or 1
     peers, notes = ([], ["peers: off (--no-peers)"]) if args.no_peers else load_peers(threads, args.peers)
     out = sys.stderr if args.json else sys.stdout
-    machine = bench.machine_info()
-    print(f"fsjax bench on {machine['cpu']} ({machine['cores']} cores; {' '.join(machine['cpu_features'])})",
-          file=out)
-    print("versions: " + ", ".join(f"{k} {v}" for k, v in machine["versions"].items()), file=out)
-    print(f"threads: XLA uses all {threads} cores; torch.set_num_threads({threads}); onnxruntime "
-          f"intra_op_num_threads={threads}. Median of {args.repeats} runs after a first (compile) call; "
-          f"ratio = fsjax time / peer time (below 1: fsjax faster)", file=out)
-    for note in notes:
-        print(note, file=out)
+    print("\n".join(bench.header_lines(threads, args.repeats) + notes), file=out)
     result = bench.run_suite(sizes=args.size, batches=args.batch, dtypes=args.dtype, repeats=args.repeats,
                              train_size=None if args.no_train else args.train_size,
                              train_batch=args.train_batch, pipeline=not args.no_pipeline, peers=peers,
                              max_pixels=args.max_pixels, runtimes=() if args.no_runtimes else bench.DEPLOY,
                              on_result=lambda row: print(bench.format_row(row), file=out, flush=True))
     result["notes"] = notes
-    for check in result["targets"]:
-        print(f"target {check['task']} {check['dtype']} {check['size']} b{check['batch']} vs {check['peer']}: "
-              f"{check['ratio']:.2f}x (limit {check['limit']:.1f}x) {'met' if check['met'] else 'NOT met'}",
-              file=out)
+    print("\n".join(bench.format_target(check) for check in result["targets"]), file=out)
     if args.json:
         print(json.dumps(result, indent=2))
     return 0

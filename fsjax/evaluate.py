@@ -152,3 +152,37 @@ def _confusion_total(confusion_fn, variables, frames, labels, batch_size, progre
                 [batch_labels, np.full((missing,) + labels.shape[1:], IGNORE, labels.dtype)])
         total += np.asarray(confusion_fn(variables, batch_frames, batch_labels), np.int64)
     return total
+
+
+def evaluate_checkpoint(folder, data: str, split: str = "val", runtime_options=None, *,
+                        batch_size: int = 8, tta: str = "none", ema: bool = True,
+                        progress: bool = False) -> dict:
+    """What ``fsjax eval`` prints: a training run's checkpoint scored on a dataset split, every
+    frame at its own native resolution (mixed sizes allowed).
+
+    ``runtime_options``: the :func:`fsjax.runtime.add_runtime_arguments` fields (``runtime``,
+    ``precision``, ...; None: JAX at the checkpoint's dtype); ``ema``: the weight average when
+    the checkpoint kept one. The result adds ``runtime`` and ``precision``.
+    """
+    import argparse
+    import sys
+    from pathlib import Path
+
+    from fsjax import checkpoint, runtime
+    from fsjax.data.spec import load_dataset_by_size
+
+    model_config, variables, meta = checkpoint.load_for_inference(Path(folder), ema=ema)
+    datasets = load_dataset_by_size(data, split)
+    options = runtime_options or argparse.Namespace(runtime="jax", precision=None)
+    predictor = runtime.predictor_from_args(
+        options, model_config, variables, meta,
+        log=lambda line: print(f"fsjax: {line}", file=sys.stderr))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = lambda batches: tqdm(batches, desc="eval", file=sys.stderr)  # noqa: E731
+    net = FreespaceNet(model_config)
+    metrics = evaluate_by_size(net, variables, datasets, batch_size=batch_size, progress=bar,
+                               confusion_fn=make_confusion_fn(net, predictor.apply, tta))
+    metrics.update(runtime=predictor.runtime, precision=predictor.precision)
+    return metrics
