@@ -81,6 +81,8 @@ def main() -> int:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--frames", type=int, default=60, help="frames timed (default 60)")
     parser.add_argument("--rate", type=float, default=5.0, help="camera rate, Hz (default 5)")
+    parser.add_argument("--reliable", action="store_true",
+                        help="the node subscribes reliable (default: sensor-data, best effort)")
     args = parser.parse_args()
 
     import rclpy
@@ -99,7 +101,8 @@ def main() -> int:
     node_process = subprocess.Popen(
         [sys.executable, "-m", "fsjax.cli", "ros2", "--checkpoint", str(run_dir),
          "--no-camera-info", "--width", str(args.width), "--height", str(args.height),
-         "--stats-period", "100000", "--ros-args", "-r", "image:=/latency/image"],
+         "--stats-period", "100000", *(["--reliable"] if args.reliable else []),
+         "--ros-args", "-r", "image:=/latency/image"],
         stdout=open(log, "w"), stderr=subprocess.STDOUT, cwd=ROOT, env=env)
 
     context = Context()
