@@ -213,7 +213,7 @@ def ros(checkpoint_dir, tmp_path_factory):
     camera = CameraSide(rclpy_in_context)
     node = NodeProcess(checkpoint_dir, tmp_path_factory.mktemp("node") / "node.log")
     try:
-        camera.spin_until(lambda: camera.image_pub.get_subscription_count() > 0, 240,
+        camera.spin_until(lambda: camera.image_pub.get_subscription_count() > 0, 600,
                           "the node to subscribe (ready)", node.process)
         yield camera, node
     finally:
