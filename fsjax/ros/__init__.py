@@ -48,7 +48,10 @@ def _positive_int(text: str) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of ``fsjax ros2``; mounting and grid flags are also ROS parameters."""
+    from fsjax.runtime import add_runtime_arguments
+
     parser.add_argument("--checkpoint", required=True, help="a `fsjax train --out` folder")
+    add_runtime_arguments(parser)  # where the network runs: jax | onnxruntime | openvino
     parser.add_argument("--node-name", default="fsjax", help="ROS node name (default fsjax)")
     parser.add_argument("--image-topic", default="image",
                         help="sensor_msgs/Image input (default image; or remap image:=...)")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import signal
+import sys
 import threading
 import time
 from collections import deque
@@ -27,7 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
-from fsjax import calibration, checkpoint, geometry
+from fsjax import calibration, checkpoint, geometry, runtime
 from fsjax.config import CameraConfig
 from fsjax.errors import FsjaxError
 from fsjax.ros import decode, messages
@@ -143,7 +144,7 @@ class Stats:
 class FreespaceNode(Node):
     """The fsjax node (see module doc). Built by :func:`run` from the parsed flags."""
 
-    def __init__(self, args, model_config, variables, base_camera: CameraConfig):
+    def __init__(self, args, model_config, variables, base_camera: CameraConfig, network=None):
         super().__init__(args.node_name)
         self.problems = RateLimitedLog(self.get_logger())
         self.stats = Stats()
@@ -156,7 +157,7 @@ class FreespaceNode(Node):
             model_config, variables, args.border, args.points, p("blur_scale"),
             frame_id=self.base_camera.frame_id, overlay=args.overlay, fuse=bool(args.odom),
             grid_resolution_m=p("grid_resolution_m"), grid_size_m=p("grid_size_m"),
-            blur_reference=p("blur_reference"))
+            blur_reference=p("blur_reference"), network=network)
         self.info_camera: CameraConfig | None = None
         self.pose, self.odom_frame = None, None
         outputs = {name: (msgtype, f"~/{name}") for name, msgtype in OUTPUTS.items()
@@ -315,13 +316,15 @@ def _interrupt(*_) -> None:
 
 def main(args) -> int:
     """Run the node until Ctrl-C / SIGTERM (see :func:`fsjax.ros.run`)."""
-    model_config, variables, _ = checkpoint.load_for_inference(Path(args.checkpoint))
+    model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
+    predictor = runtime.predictor_from_args(args, model_config, variables, meta,
+                                            log=lambda line: print(f"fsjax: {line}", file=sys.stderr))
     base_camera = _base_camera(args)
     rclpy.init(args=["fsjax", "--ros-args", *args.ros_args] if args.ros_args else None)
     signal.signal(signal.SIGTERM, _interrupt)
     node = None
     try:
-        node = FreespaceNode(args, model_config, variables, base_camera)
+        node = FreespaceNode(args, model_config, variables, base_camera, predictor.apply)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok():  # a timeout, so that Python's signal handlers run when idle too

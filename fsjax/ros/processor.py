@@ -56,14 +56,16 @@ class FrameProcessor:
         frame's grid alone, in the base frame.
       grid_resolution_m, grid_size_m: the grid's cell and, when fusing, its side.
       blur_reference: blur factor of a frame that counts fully in the fused grid.
+      network: where the network runs (a :class:`fsjax.runtime.Predictor`'s ``apply``;
+        default JAX, :func:`fsjax.pipeline.make_pipeline`).
     """
 
     def __init__(self, model_config: ModelConfig, variables, method: str = "polar",
                  n_points: int = pipeline.DEFAULT_POINTS, blur_scale: float = 1.0,
                  frame_id: str = "base_link", overlay: bool = False, fuse: bool = False,
                  grid_resolution_m: float = 0.05, grid_size_m: float = 20.0,
-                 blur_reference: float = grid_lib.BLUR_REFERENCE):
-        self.model_config, self.variables = model_config, variables
+                 blur_reference: float = grid_lib.BLUR_REFERENCE, network=None):
+        self.model_config, self.variables, self.network = model_config, variables, network
         self.method, self.n_points, self.blur_scale = method, n_points, blur_scale
         self.frame_id, self.overlay, self.fuse = frame_id, overlay, fuse
         self.grid_resolution_m, self.grid_size_m = grid_resolution_m, grid_size_m
@@ -82,7 +84,7 @@ class FrameProcessor:
         # The weights stay an argument (not frozen in as fsjax infer does): XLA then does not
         # constant-fold them, which made compiling several times slower for the same output.
         run = pipeline.make_pipeline(self.model_config, camera, self.method, self.n_points,
-                                     self.blur_scale)
+                                     self.blur_scale, network=self.network)
         compiled = run.lower(self.variables, jax.ShapeDtypeStruct(
             (1, camera.height, camera.width, 3), np.uint8)).compile()
         compiled_run = lambda frames: compiled(self.variables, frames)  # noqa: E731
