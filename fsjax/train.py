@@ -431,18 +431,20 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
         records = [(done, {k: float(v) for k, v in values.items()})
                    for done, values in jax.device_get(pending)]
         pending.clear()
-        for done, values in records:
-            for key in ("loss", "grad_norm"):
-                if not math.isfinite(values[key]):
-                    # raised before this step is saved: the last checkpoint keeps finite parameters
-                    raise FsjaxError(f"step {done}: the {key.replace('_', ' ')} became {values[key]}; "
-                                     f"training stopped, the last good checkpoint in "
-                                     f"{out_dir / checkpoint.LAST} is kept")
+        bad = next(((i, key) for i, (_, values) in enumerate(records)
+                    for key in ("loss", "grad_norm") if not math.isfinite(values[key])), None)
+        good = records if bad is None else records[:bad[0]]
         if log is not None:
-            log.steps(records)
+            log.steps(good)
         if on_step is not None:
-            for done, values in records:
+            for done, values in good:
                 on_step(done, values)
+        if bad is not None:
+            # raised before this step is saved: the last checkpoint keeps finite parameters
+            done, values = records[bad[0]]
+            raise FsjaxError(f"step {done}: the {bad[1].replace('_', ' ')} became {values[bad[1]]}; "
+                             f"training stopped, the last good checkpoint in "
+                             f"{out_dir / checkpoint.LAST} is kept")
 
     def save(step, metrics=None):
         nonlocal best_miou

@@ -253,7 +253,7 @@ def test_camera_from_info():
 
 
 @pytest.mark.parametrize("change, message", [
-    (dict(k=[0.0] * 9), "(fx, the focal length) must be positive"),
+    (dict(k=[0.0] * 9), r"\(fx, the focal length\) must be positive"),
     (dict(k=[50.0, 0, 0, 0, 50.0, 0, 0, 0, 1]), "principal point"),
     (dict(k=[50.0, 1, 31.5, 0, 50.0, 23.5, 0, 0, 1]), "no skew"),
     (dict(distortion_model="unknown_model"), "'distortion_model' must be one of"),

@@ -157,3 +157,31 @@ def test_bfloat16_training_follows_the_float32_trajectory():
     assert np.all(np.isfinite(bf16))
     np.testing.assert_allclose(bf16, f32, rtol=BF16_LOSS_REL)
     assert bf16[-1] < 0.7 * bf16[0] and f32[-1] < 0.7 * f32[0]
+
+
+def test_fit_from_python_logs_and_stops_on_a_nan_gradient(tmp_path):
+    """The library's fit, without the CLI: metrics.jsonl and TensorBoard by default, metrics
+    fetched every log_every steps, and a NaN stops the run before it is checkpointed."""
+    from fsjax.errors import FsjaxError
+
+    images, labels = tiny_dataset()
+    config = TrainConfig(epochs=1, samples_per_epoch=24, batch_size=4, augment=False,
+                         checkpoint_every=2)
+    poisoned = images.astype(np.float32)
+    seen = []
+
+    def batches(start):  # steps 1-3 clean, then a frame of NaNs: the gradient becomes NaN
+        for step in range(start, 100):
+            frames = poisoned[:4].copy()
+            if step >= 3:
+                frames[0, 0, 0, 0] = np.nan
+            yield jnp.asarray(frames), jnp.asarray(labels[:4])
+
+    with pytest.raises(FsjaxError, match=r"step 4: the (loss|grad norm) became nan"):
+        train.fit(ModelConfig(size=SIZE), config, images, labels, tmp_path, batches=batches,
+                  log_every=2, progress=False, on_step=lambda step, values: seen.append(step))
+    records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records] == [1, 2, 3] and seen == [1, 2, 3]
+    assert all(np.isfinite(r["loss"]) and np.isfinite(r["grad_norm"]) for r in records)
+    assert any((tmp_path / "tensorboard").iterdir())
+    assert checkpoint.manager(tmp_path / checkpoint.LAST, keep=5).latest_step() == 2

@@ -59,7 +59,7 @@ On CPU, pixels are traced in chunks of 16384 rays and frames one after another (
 there than one vmap over everything); on accelerators the whole batch is one vmap.
 
 Modules: :mod:`.scene` (the arrays), :mod:`.sampling` (random scenes), :mod:`.raycast`,
-:mod:`.shading`, :mod:`.boundary`, :mod:`.rendering`, :mod:`.dataset`.
+:mod:`.shading`, :mod:`.boundary`, :mod:`.render`, :mod:`.dataset`.
 """
 
 from fsjax.data.synthetic.boundary import Boundary, scene_boundary

@@ -64,26 +64,6 @@ def _sub_frame(scene: Scene, cam: geometry.Camera, width: int, height: int, offs
     return origin, rays, t, surface, rgb
 
 
-def _camera_effects(rgb, scene: Scene):
-    """``(H, W, 3)`` scene radiance -> the camera's picture (before noise), in [0, 1]: motion
-    blur along a line of ``scene.blur_px`` pixels, exposure and white balance, vignetting, a
-    soft highlight roll-off. Labels stay those of the sharp frame."""
-    height, width, _ = rgb.shape
-    step = 0.25 * scene.blur_px * jnp.array([jnp.sin(scene.blur_angle), jnp.cos(scene.blur_angle)])
-    rows, cols = jnp.arange(height), jnp.arange(width)
-
-    def shifted(k):  # the frame moved k steps along the blur, edges repeated
-        dy, dx = jnp.round(k * step).astype(jnp.int32)
-        return rgb[jnp.clip(rows - dy, 0, height - 1)][:, jnp.clip(cols - dx, 0, width - 1)]
-
-    rgb = sum(shifted(k) for k in range(-2, 3)) / 5.0
-    v, u = jnp.meshgrid(jnp.linspace(-1.0, 1.0, height), jnp.linspace(-1.0, 1.0, width),
-                        indexing="ij")
-    falloff = 1.0 - scene.vignette * (u * u + v * v) / 2.0
-    rgb = rgb * scene.gain * scene.tint * falloff[..., None]
-    return jnp.where(rgb < 0.8, rgb, 0.8 + 0.2 * jnp.tanh((rgb - 0.8) / 0.2))
-
-
 def _render_one(scene: Scene, cam: geometry.Camera, width: int, height: int, sub_frames: int,
                 with_boundary: bool):
     offsets = np.arange(sub_frames) - (sub_frames - 1) / 2
@@ -94,10 +74,10 @@ def _render_one(scene: Scene, cam: geometry.Camera, width: int, height: int, sub
         if offset == 0:
             rays, t, surface = rays_k, t_k, surface_k
             origin = origin_k
-    rgb = _camera_effects((rgb_sum / sub_frames).reshape(height, width, 3), scene)
+    rgb = rgb_sum / sub_frames * scene.gain * scene.tint
     key = jax.random.PRNGKey(scene.noise_seed)
     noisy = rgb * 255.0 + scene.noise_sigma * jax.random.normal(key, rgb.shape)
-    image = jnp.clip(jnp.round(noisy), 0, 255).astype(jnp.uint8)
+    image = jnp.clip(jnp.round(noisy), 0, 255).astype(jnp.uint8).reshape(height, width, 3)
     hit = surface != SKY
     points = jnp.where(hit[:, None], origin + t[:, None] * rays, 0.0)
     points = points.at[:, 2].set(jnp.where(surface == FLOOR, 0.0, points[:, 2]))  # exactly z = 0
