@@ -78,7 +78,7 @@ def configs(recipe: str, base: TrainConfig, **overrides) -> tuple[TrainConfig, A
 
 def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
     """``fsjax train``'s recipe flags: --recipe and the fields it presets."""
-    group = parser.add_argument_group("recipe (issue 19; flags override the preset's fields)")
+    group = parser.add_argument_group("recipe (flags override the preset's fields)")
     group.add_argument("--recipe", choices=tuple(RECIPES), default=DEFAULT_RECIPE,
                        help=f"named preset (default {DEFAULT_RECIPE}; 'paper' is the paper's recipe)")
     group.add_argument("--loss", choices=LOSSES, help="loss (paper: bce)")
