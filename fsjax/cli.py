@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from fsjax.argtypes import model_size, non_negative_int, positive_int
 from fsjax.errors import FsjaxError
 from fsjax.runtime import add_runtime_arguments
 
@@ -193,42 +194,12 @@ def cmd_demo(args) -> int:
     return 0
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
-def _non_negative(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
-
-
-def _size(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--size must be an integer, got {text!r}") from None
-    if value < 32 or value % 16:
-        raise argparse.ArgumentTypeError(f"--size must be a multiple of 16 and at least 32, got {value}")
-    return value
-
-
 def _add_model_flags(parser: argparse.ArgumentParser, multiple_sizes: bool = False) -> None:
     if multiple_sizes:
-        parser.add_argument("--size", type=_size, nargs="+", default=[224],
+        parser.add_argument("--size", type=model_size, nargs="+", default=[224],
                             help="input size(s) in pixels, multiples of 16 (default 224)")
     else:
-        parser.add_argument("--size", type=_size, default=224, help="input size in pixels (default 224)")
+        parser.add_argument("--size", type=model_size, default=224, help="input size in pixels (default 224)")
     parser.add_argument("--no-aux", action="store_true", help="drop the Sobel/Laplacian input branch")
     parser.add_argument("--no-pyramid", action="store_true", help="drop the atrous pyramid")
     parser.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32",
@@ -257,31 +228,31 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--val-data", help="validation dataset spec (default: --data)")
     tr.add_argument("--val-split", default="val", choices=("train", "val", "test"),
                     help="split of the validation spec (default val)")
-    tr.add_argument("--epochs", type=_positive, default=1000, help="epochs E of the poly schedule (paper 1000)")
-    tr.add_argument("--samples-per-epoch", type=_positive, default=200, help="frames per epoch (paper 200)")
-    tr.add_argument("--batch-size", type=_positive, default=16, help="batch size (paper 16)")
+    tr.add_argument("--epochs", type=positive_int, default=1000, help="epochs E of the poly schedule (paper 1000)")
+    tr.add_argument("--samples-per-epoch", type=positive_int, default=200, help="frames per epoch (paper 200)")
+    tr.add_argument("--batch-size", type=positive_int, default=16, help="batch size (paper 16)")
     tr.add_argument("--lr", type=float, default=6e-4, help="initial learning rate (paper 0.0006)")
     tr.add_argument("--pretrained", metavar="TFLITE", help="ImageNet MobileNetV2 .tflite for the backbone")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
-    tr.add_argument("--seed", type=_non_negative, default=0, help="seed of init, batch order, augmentation")
+    tr.add_argument("--seed", type=non_negative_int, default=0, help="seed of init, batch order, augmentation")
     tr.add_argument("--no-augment", action="store_true", help="train without augmentation")
-    tr.add_argument("--checkpoint-every", type=_non_negative, default=0,
+    tr.add_argument("--checkpoint-every", type=non_negative_int, default=0,
                     help="save every N steps (default 0: every epoch)")
-    tr.add_argument("--keep", type=_positive, default=3, help="recent checkpoints kept (default 3)")
-    tr.add_argument("--eval-every", type=_non_negative, default=1, help="validate every N epochs (0: never)")
+    tr.add_argument("--keep", type=positive_int, default=3, help="recent checkpoints kept (default 3)")
+    tr.add_argument("--eval-every", type=non_negative_int, default=1, help="validate every N epochs (0: never)")
     tr.add_argument("--init", metavar="CHECKPOINT",
                     help="start from this checkpoint's weights (fine-tune, e.g. synthetic -> real)")
-    tr.add_argument("--log-every", type=_positive, default=10,
+    tr.add_argument("--log-every", type=positive_int, default=10,
                     help="fetch step metrics from the device (log, NaN check) every N steps")
-    tr.add_argument("--stop-at-step", type=_positive, help=argparse.SUPPRESS)
+    tr.add_argument("--stop-at-step", type=positive_int, help=argparse.SUPPRESS)
     tr.add_argument("--fsdp", action="store_true",
                     help="shard parameters and optimizer state over the devices (default: replicate)")
     tr.add_argument("--coordinator", metavar="HOST:PORT",
                     help="multi-process run: process 0's address (default: $JAX_COORDINATOR_ADDRESS, "
                          "or found by JAX under SLURM / Open MPI / Cloud TPU)")
-    tr.add_argument("--num-processes", type=_positive, metavar="N",
+    tr.add_argument("--num-processes", type=positive_int, metavar="N",
                     help="multi-process run: number of processes (default: $JAX_NUM_PROCESSES or the launcher's)")
-    tr.add_argument("--process-id", type=_non_negative, metavar="I",
+    tr.add_argument("--process-id", type=non_negative_int, metavar="I",
                     help="multi-process run: this process's index (default: $JAX_PROCESS_ID or the launcher's)")
     tr.add_argument("--distributed", action="store_true",
                     help="start jax.distributed even without settings (TPU pods: JAX finds them itself)")
@@ -294,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--checkpoint", required=True, help="a `fsjax train --out` folder")
     ev.add_argument("--data", required=True, help="dataset spec")
     ev.add_argument("--split", default="val", choices=("train", "val", "test"), help="split (default val)")
-    ev.add_argument("--batch-size", type=_positive, default=8, help="frames per batch (default 8)")
+    ev.add_argument("--batch-size", type=positive_int, default=8, help="frames per batch (default 8)")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     recipes.add_inference_arguments(ev)
     add_runtime_arguments(ev)
@@ -316,15 +287,15 @@ def build_parser() -> argparse.ArgumentParser:
     inf.add_argument("--max-range-m", type=float, help="drop ground points farther than this (default 10)")
     inf.add_argument("--border", choices=("polar", "vertical", "contour"), default="polar",
                      help="border extraction method (default polar, the paper's choice)")
-    inf.add_argument("--points", type=_positive, default=64, help="border points per frame (default 64)")
+    inf.add_argument("--points", type=positive_int, default=64, help="border points per frame (default 64)")
     inf.add_argument("--pcd", action="store_true", help="write pcd/<frame>.pcd per frame")
     inf.add_argument("--bag", action="store_true", help="write points_bag/ (rosbag2: PointCloud2 "
                      "per frame, LaserScan for polar, OccupancyGrid with --grid)")
     inf.add_argument("--grid", action="store_true", help="write the fused occupancy grid: "
                      "grid.png, grid.npy, grid.yaml (ROS map_server)")
-    inf.add_argument("--batch-size", type=_positive, default=8, help="frames per batch (default 8)")
-    inf.add_argument("--max-frames", type=_positive, help="stop after N frames (a camera runs until Ctrl-C)")
-    inf.add_argument("--max-side", type=_positive, default=2048,
+    inf.add_argument("--batch-size", type=positive_int, default=8, help="frames per batch (default 8)")
+    inf.add_argument("--max-frames", type=positive_int, help="stop after N frames (a camera runs until Ctrl-C)")
+    inf.add_argument("--max-side", type=positive_int, default=2048,
                      help="shrink frames whose longer side exceeds this on read (default 2048)")
     recipes.add_inference_arguments(inf)
     inf.add_argument("--blur-scale", type=float, default=1.0,
@@ -332,14 +303,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_runtime_arguments(inf)
     inf.set_defaults(run=cmd_infer)
     be = commands.add_parser("bench", help="latency and throughput, with PyTorch / ONNX Runtime peers")
-    be.add_argument("--size", type=_size, nargs="+", default=[224, 512, 768],
+    be.add_argument("--size", type=model_size, nargs="+", default=[224, 512, 768],
                     help="inference sizes (default 224 512 768)")
-    be.add_argument("--batch", type=_positive, nargs="+", default=[1, 8], help="batch sizes (default 1 8)")
+    be.add_argument("--batch", type=positive_int, nargs="+", default=[1, 8], help="batch sizes (default 1 8)")
     be.add_argument("--dtype", choices=("float32", "bfloat16"), nargs="+", default=["float32", "bfloat16"],
                     help="compute dtypes (default both)")
-    be.add_argument("--repeats", type=_positive, default=10, help="timed runs per figure (default 10)")
-    be.add_argument("--train-size", type=_size, default=224, help="size of the training figure (default 224)")
-    be.add_argument("--train-batch", type=_positive, default=8, help="batch of the training figure (default 8)")
+    be.add_argument("--repeats", type=positive_int, default=10, help="timed runs per figure (default 10)")
+    be.add_argument("--train-size", type=model_size, default=224, help="size of the training figure (default 224)")
+    be.add_argument("--train-batch", type=positive_int, default=8, help="batch of the training figure (default 8)")
     be.add_argument("--no-train", action="store_true", help="skip training throughput")
     be.add_argument("--no-pipeline", action="store_true", help="skip the pipeline and border figures")
     be.add_argument("--no-peers", action="store_true", help="time fsjax only")
@@ -347,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="skip fsjax on ONNX Runtime / OpenVINO (default: timed at batch 1 with JAX and the peers)")
     be.add_argument("--peers", nargs="+", metavar="NAME",
                     help="only these peers: torch-eager torch-compile torch-bf16-autocast onnxruntime")
-    be.add_argument("--max-pixels", type=_positive, help="skip inference cases with batch*size^2 above this")
+    be.add_argument("--max-pixels", type=positive_int, help="skip inference cases with batch*size^2 above this")
     be.add_argument("--json", action="store_true", help="print one JSON object (progress on stderr)")
     be.set_defaults(run=cmd_bench)
 
@@ -355,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--checkpoint", required=True, help="a `fsjax train --out` folder")
     ex.add_argument("--format", required=True, choices=("stablehlo", "onnx"), help="artifact format")
     ex.add_argument("--out", required=True, help="output file (.stablehlo / .onnx)")
-    ex.add_argument("--batch", type=_positive, default=1, help="batch size baked into the artifact (default 1)")
+    ex.add_argument("--batch", type=positive_int, default=1, help="batch size baked into the artifact (default 1)")
     ex.add_argument("--dtype", choices=("float32", "bfloat16"), help="compute dtype (default: the checkpoint's)")
     ex.add_argument("--relu6-as-relu", action="store_true",
                     help="write ReLU6 as relu(x) - relu(x - 6) (the paper's TensorRT rewrite)")
@@ -366,13 +337,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     en = commands.add_parser("eval-nav", help="navigation accuracy of border methods on synthetic scenes")
     en.add_argument("--checkpoint", help="also score this `fsjax train --out` model's masks")
-    en.add_argument("--scenes", type=_positive, default=50, help="synthetic test scenes (default 50)")
-    en.add_argument("--seed", type=_non_negative, default=0, help="scene seed: the test split of synthetic:?seed=S")
+    en.add_argument("--scenes", type=positive_int, default=50, help="synthetic test scenes (default 50)")
+    en.add_argument("--seed", type=non_negative_int, default=0, help="scene seed: the test split of synthetic:?seed=S")
     en.add_argument("--methods", default="vertical,polar,contour", help="comma-separated border methods")
     en.add_argument("--points", default="16,32,64", help="comma-separated points per frame (default 16,32,64)")
-    en.add_argument("--width", type=_positive, default=480, help="frame width (default 480)")
-    en.add_argument("--height", type=_positive, default=360, help="frame height (default 360)")
-    en.add_argument("--batch-size", type=_positive, default=8, help="scenes rendered at once (default 8)")
+    en.add_argument("--width", type=positive_int, default=480, help="frame width (default 480)")
+    en.add_argument("--height", type=positive_int, default=360, help="frame height (default 360)")
+    en.add_argument("--batch-size", type=positive_int, default=8, help="scenes rendered at once (default 8)")
     en.add_argument("--json", action="store_true", help="print one JSON object")
     en.set_defaults(run=cmd_eval_nav)
     from fsjax import ros
@@ -385,7 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--pretrained", metavar="TFLITE",
                     help="ImageNet backbone (default: mobilenet_v2_1.0_224_quant.tflite in "
                          "$FSJAX_ASSETS, ./ or ~/.cache/fsjax/, else from scratch)")
-    dm.add_argument("--seed", type=_non_negative, default=0, help="seed of scenes and training")
+    dm.add_argument("--seed", type=non_negative_int, default=0, help="seed of scenes and training")
     dm.set_defaults(run=cmd_demo)
     return parser
 

@@ -9,8 +9,8 @@ This module holds the ``fsjax ros2`` command: :func:`add_arguments` and :func:`r
 from __future__ import annotations
 
 import argparse
-import math
 
+from fsjax.argtypes import positive_float, positive_int
 from fsjax.errors import FsjaxError
 
 INSTALL = 'fsjax ros2 needs rclpy and the ROS 2 message packages: pip install -e ".[ros]"'
@@ -24,26 +24,6 @@ def require_rclpy() -> None:
         import sensor_msgs.msg  # noqa: F401
     except ImportError:
         raise FsjaxError(INSTALL) from None
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,9 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds to wait for camera_info (and --odom) before compiling (default 5)")
     parser.add_argument("--camera", metavar="CALIB.yaml",
                         help="camera_info YAML used until (or instead of) camera_info arrives")
-    parser.add_argument("--width", type=_positive_int, default=640,
+    parser.add_argument("--width", type=positive_int, default=640,
                         help="frame width the default camera and the warm-up assume (default 640)")
-    parser.add_argument("--height", type=_positive_int, default=480,
+    parser.add_argument("--height", type=positive_int, default=480,
                         help="frame height the default camera and the warm-up assume (default 480)")
     for flag, text in (("--height-m", "camera height above the ground, m (default 0.5)"),
                        ("--pitch-deg", "camera tilt, positive down, deg (default 20)"),
@@ -78,22 +58,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame-id", help="base frame of points, scan, grid (default base_link)")
     parser.add_argument("--border", choices=("polar", "vertical", "contour"), default="polar",
                         help="border extraction method (default polar; the scan needs polar)")
-    parser.add_argument("--points", type=_positive_int, default=64,
+    parser.add_argument("--points", type=positive_int, default=64,
                         help="border points per frame (default 64)")
     parser.add_argument("--blur-scale", type=float, default=1.0,
                         help="point intensity = blur factor x this (default 1)")
-    parser.add_argument("--blur-reference", type=_positive_float, default=100.0,
+    parser.add_argument("--blur-reference", type=positive_float, default=100.0,
                         help="blur factor of a frame that counts fully in the fused grid (default 100)")
     parser.add_argument("--odom", metavar="TOPIC",
                         help="nav_msgs/Odometry topic: fuse the grid over frames in its frame")
-    parser.add_argument("--grid-resolution-m", type=_positive_float, default=0.05,
+    parser.add_argument("--grid-resolution-m", type=positive_float, default=0.05,
                         help="grid cell size, m (default 0.05)")
-    parser.add_argument("--grid-size-m", type=_positive_float, default=20.0,
+    parser.add_argument("--grid-size-m", type=positive_float, default=20.0,
                         help="side of the fused (--odom) grid, m (default 20)")
     parser.add_argument("--overlay", action="store_true", help="also publish ~/overlay (rgb8)")
     parser.add_argument("--reliable", action="store_true",
                         help="subscribe reliable (default: the sensor-data, best-effort profile)")
-    parser.add_argument("--stats-period", type=_positive_float, default=5.0, metavar="S",
+    parser.add_argument("--stats-period", type=positive_float, default=5.0, metavar="S",
                         help="seconds between the fps / latency / drops log lines (default 5)")
     parser.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[],
                         help="the rest goes to ROS: -r image:=/camera/image_raw -p pitch_deg:=25")
