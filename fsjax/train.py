@@ -442,7 +442,8 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
         if bad is not None:
             # raised before this step is saved: the last checkpoint keeps finite parameters
             done, values = records[bad[0]]
-            raise FsjaxError(f"step {done}: the {bad[1].replace('_', ' ')} became {values[bad[1]]}; "
+            what = {"loss": "loss", "grad_norm": "gradient"}[bad[1]]
+            raise FsjaxError(f"step {done}: the {what} became {values[bad[1]]}; "
                              f"training stopped, the last good checkpoint in "
                              f"{out_dir / checkpoint.LAST} is kept")
 

@@ -177,7 +177,7 @@ def test_fit_from_python_logs_and_stops_on_a_nan_gradient(tmp_path):
                 frames[0, 0, 0, 0] = np.nan
             yield jnp.asarray(frames), jnp.asarray(labels[:4])
 
-    with pytest.raises(FsjaxError, match=r"step 4: the (loss|grad norm) became nan"):
+    with pytest.raises(FsjaxError, match=r"step 4: the (loss|gradient) became nan"):
         train.fit(ModelConfig(size=SIZE), config, images, labels, tmp_path, batches=batches,
                   log_every=2, progress=False, on_step=lambda step, values: seen.append(step))
     records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
