@@ -123,9 +123,12 @@ def test_cli_train_then_eval_json(tmp_path, capsys):
     assert rc == 0
     result = json.loads(capsys.readouterr().out)
     assert set(result) == {"miou", "iou_free", "iou_obstacle", "pixel_acc", "precision_free",
-                           "recall_free", "false_free", "false_free_bottom", "n_images"}
+                           "recall_free", "false_free", "false_free_bottom", "n_images",
+                           "runtime", "precision"}
     assert result["n_images"] == 6
-    assert all(0.0 <= result[k] <= 1.0 for k in result if k != "n_images")
+    assert (result["runtime"], result["precision"]) == ("jax", "float32")
+    assert all(0.0 <= result[k] <= 1.0 for k in result
+               if k not in ("n_images", "runtime", "precision"))
     # a second, non-resume run into the same folder refuses instead of mixing runs
     rc = main(["train", "--data", f"folder:{data}", "--out", str(out), "--epochs", "2",
                "--samples-per-epoch", "4", "--batch-size", "2", "--size", str(SIZE)])
