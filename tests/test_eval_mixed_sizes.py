@@ -38,18 +38,18 @@ def test_eval_scores_each_frame_at_its_native_size(tmp_path, capsys, monkeypatch
     mngr.close()
     # One jitted function for the CLI and the expected figures: two compiles (one per size).
     confusion = evaluate.make_confusion_fn(FreespaceNet(MODEL))
-    monkeypatch.setattr(evaluate, "make_confusion_fn", lambda model: confusion)
+    monkeypatch.setattr(evaluate, "make_confusion_fn", lambda model, *rest, **options: confusion)
     rc = main(["eval", "--checkpoint", str(run), "--data", f"folder:{data}", "--json",
                "--batch-size", "1"])
     assert rc == 0
     result = json.loads(capsys.readouterr().out)
     # Expected: every frame alone, at its own size, confusion counts summed.
-    total = np.zeros((2, 2), np.int64)
+    total = np.zeros((2, 2, 2), np.int64)  # whole frame, bottom third (region_confusion)
     for name in FRAMES:
         frame = cv2.imread(str(data / "images" / f"{name}.png"))[None, ..., ::-1]
         label = (cv2.imread(str(data / "masks" / f"{name}.png"), cv2.IMREAD_GRAYSCALE) > 0)[None]
         total += np.asarray(confusion(variables, np.ascontiguousarray(frame), label.astype(np.uint8)))
-    assert total.sum() == sum(h * w for h, w, _ in FRAMES.values())
+    assert total[0].sum() == sum(h * w for h, w, _ in FRAMES.values())
     expected = evaluate.metrics_from_confusion(total)
     assert result["n_images"] == 3
     assert 0.0 < expected["iou_free"] < 1.0
