@@ -77,7 +77,7 @@ def _tflite_logits(path: Path, image: np.ndarray) -> np.ndarray:
     return (values - t_zero) * t_scale if t_scale else values
 
 
-README_CORRELATION = {QUANT: 0.9985, PTQ: 0.9960}
+README_CORRELATION = {QUANT: 0.9988, PTQ: 0.9960}
 
 
 @pytest.mark.parametrize("filename", [QUANT, PTQ])
