@@ -333,6 +333,11 @@ class TrainConfig:
         computed; :func:`fsjax.train.data_bn_init`). Ignored when resuming.
       warmup_steps: linear learning-rate warm-up over the first N steps (0: none), multiplying
         the poly schedule.
+      precise_bn: after the last step, replace the batch-norm running statistics by the
+        population statistics of this many unaugmented training batches, measured with the
+        final weights (0: off; :func:`fsjax.train.precise_batch_stats`). The running averages
+        trail the weights by ~10 steps (momentum 0.9) and saw augmented frames, which a short
+        run's eval mode shows (the quick demo's predicted every pixel free without it).
     """
 
     epochs: int = 1000
@@ -349,6 +354,7 @@ class TrainConfig:
     ema: float = 0.0
     bn_init: str = "identity"
     warmup_steps: int = 0
+    precise_bn: int = 0
 
     def __post_init__(self):
         if not 0.0 <= self.ema < 1.0:
@@ -359,7 +365,7 @@ class TrainConfig:
         for name in ("epochs", "samples_per_epoch", "batch_size", "keep"):
             if getattr(self, name) < 1:
                 raise FsjaxError(f"train config: field '{name}' must be at least 1, got {getattr(self, name)}")
-        for name in ("checkpoint_every", "eval_every", "warmup_steps"):
+        for name in ("checkpoint_every", "eval_every", "warmup_steps", "precise_bn"):
             if getattr(self, name) < 0:
                 raise FsjaxError(f"train config: field '{name}' must be 0 or more, got {getattr(self, name)}")
         if not self.learning_rate > 0:

@@ -76,6 +76,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0,
         f"{scenes}&n={preset['train']}", run_dir, ModelConfig(size=preset["size"]),
         TrainConfig(epochs=preset["epochs"], samples_per_epoch=preset["train"],
                     batch_size=preset["batch"], seed=seed, eval_every=0,
+                    precise_bn=min(16, preset["train"] // preset["batch"]),
                     learning_rate=TrainConfig().learning_rate if weights else 1e-3),
         val_data=f"{scenes}&n={preset['test']}", pretrained=weights)
 

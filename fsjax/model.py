@@ -181,10 +181,10 @@ class ConvBN(nn.Module):
         else:
             x = Conv(self.features, self.kernel_size, self.stride, use_bias=False, kernels=self.kernels,
                      dtype=dtype, name="conv")(x)
-        # Normalisation in float32 whatever the compute dtype (mixed precision); the
-        # activation goes on in the compute dtype.
+        # Normalisation in float32 at least, whatever the compute dtype (mixed precision;
+        # float64 in gradient checks); the activation goes on in the compute dtype.
         x = nn.BatchNorm(use_running_average=not train, momentum=BN_MOMENTUM, epsilon=BN_EPSILON,
-                         dtype=jnp.float32, name="bn")(x)
+                         dtype=jnp.promote_types(jnp.float32, dtype), name="bn")(x)
         x = ops.relu6(x, self.config.relu6_as_relu) if self.activation else x
         return x.astype(dtype)
 

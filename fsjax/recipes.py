@@ -26,7 +26,7 @@ from fsjax.errors import FsjaxError
 from fsjax.tta import TTA_MODES
 
 # The TrainConfig fields a recipe sets (the rest are the budget, from the train flags).
-RECIPE_FIELDS = ("loss", "ema", "bn_init", "warmup_steps")
+RECIPE_FIELDS = ("loss", "ema", "bn_init", "warmup_steps", "precise_bn")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +86,9 @@ def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--bn-init", choices=BN_INITS,
                        help="batch norm at the start: identity (as loaded) or data (re-estimated)")
     group.add_argument("--warmup-steps", type=int, help="linear learning-rate warm-up steps")
+    group.add_argument("--precise-bn", type=int, metavar="BATCHES",
+                       help="after the last step, batch-norm statistics re-measured on this many "
+                            "unaugmented training batches with the final weights (0 = off)")
     for flag, field in AUGMENT_FLAGS.items():
         group.add_argument("--" + flag.replace("_", "-"), type=float, metavar="X",
                            help=f"augmentation: AugmentConfig.{field}")
@@ -94,7 +97,7 @@ def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
 def configs_from_args(args: argparse.Namespace, base: TrainConfig) -> tuple[TrainConfig, AugmentConfig]:
     """The recipe flags of :func:`add_recipe_arguments` applied to ``base``."""
     overrides = {"loss": args.loss, "ema": args.ema, "bn_init": args.bn_init,
-                 "warmup_steps": args.warmup_steps}
+                 "warmup_steps": args.warmup_steps, "precise_bn": args.precise_bn}
     overrides.update({field: getattr(args, flag) for flag, field in AUGMENT_FLAGS.items()})
     return configs(args.recipe, base, **overrides)
 

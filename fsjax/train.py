@@ -207,6 +207,72 @@ def data_bn_init(model_config: ModelConfig, variables: dict, images, scope: str 
     return {"params": params, "batch_stats": stats}
 
 
+def precise_batch_stats(model_config: ModelConfig, variables: dict, images) -> dict:
+    """``variables`` with every batch-norm layer's running mean and variance replaced by the
+    population statistics of its input over ``images``, the network in train mode with these
+    weights (as training saw it). "Precise BN" (Wu & Johnson, "Rethinking 'Batch' in
+    BatchNorm", 2021): the running averages kept during training trail the weights and saw
+    augmented frames; these are what eval mode should use (TrainConfig.precise_bn).
+
+    Args:
+      variables: ``{'params', 'batch_stats'}``.
+      images: a sequence of ``(B, S, S, 3)`` float/uint8 [0, 255] batches at model size.
+    """
+    model = FreespaceNet(model_config)
+
+    @jax.jit
+    def moments(variables, batch):
+        found = {}
+
+        def record(next_fun, args, kwargs, context):
+            if isinstance(context.module, nn.BatchNorm) and context.method_name == "__call__":
+                x = args[0].astype(jnp.float32)
+                found[context.module.path] = (jnp.mean(x, axis=(0, 1, 2)),
+                                              jnp.mean(jnp.square(x), axis=(0, 1, 2)))
+            return next_fun(*args, **kwargs)
+
+        image, aux = model_inputs(jnp.asarray(batch, jnp.float32), model_config)
+        with nn.intercept_methods(record):
+            model.apply(variables, image, aux, train=True, mutable=["batch_stats"])
+        return found
+
+    totals = None
+    for batch in images:
+        found = moments(variables, batch)
+        totals = found if totals is None else jax.tree_util.tree_map(jnp.add, totals, found)
+    stats = flax.core.unfreeze(jax.tree_util.tree_map(np.asarray, variables["batch_stats"]))
+    for path, (mean_sum, square_sum) in totals.items():
+        layer = stats
+        for name in path:
+            layer = layer[name]
+        mean = np.asarray(mean_sum, np.float64) / len(images)
+        layer["mean"] = mean.astype(np.float32)
+        layer["var"] = np.maximum(np.asarray(square_sum, np.float64) / len(images) - mean ** 2,
+                                  0.0).astype(np.float32)
+    return {"params": variables["params"], "batch_stats": stats}
+
+
+def _with_precise_batch_stats(model_config, train_config, state, batches) -> TrainState:
+    """``state`` with :func:`precise_batch_stats` of its evaluated weights (the EMA when kept)
+    on the first ``train_config.precise_bn`` batches of ``batches(0)``."""
+    images = _first_batches(batches, train_config.precise_bn)
+    variables = jax.device_get(eval_variables(state))
+    stats = jax.tree_util.tree_map(jnp.asarray, precise_batch_stats(model_config, variables, images)["batch_stats"])
+    if state.ema is not None:
+        return state.replace(ema=dict(state.ema, batch_stats=stats))
+    return state.replace(batch_stats=stats)
+
+
+def _first_batches(batches, count: int) -> list:
+    """The images of the first ``count`` batches of ``batches(0)`` (unaugmented), on the host."""
+    iterator = batches(0)
+    try:
+        return [np.asarray(jax.device_get(next(iterator)[0])) for _ in range(count)]
+    finally:
+        if hasattr(iterator, "close"):
+            iterator.close()
+
+
 def model_inputs(images: jax.Array, config: ModelConfig):
     """``(B,S,S,3)`` float32 [0,255] frames at model size -> (image, aux) network inputs."""
     image = preprocess.normalize(images)
@@ -314,13 +380,7 @@ def _bn_init_from_batches(model_config, train_config, variables, batches) -> dic
     """:func:`data_bn_init` on the first BN_INIT_BATCHES training batches (unaugmented)."""
     if variables is None:
         variables = init_variables(model_config, jax.random.PRNGKey(train_config.seed))
-    iterator = batches(0)
-    try:
-        images = [np.asarray(jax.device_get(next(iterator)[0])) for _ in range(BN_INIT_BATCHES)]
-    finally:
-        if hasattr(iterator, "close"):
-            iterator.close()
-    return data_bn_init(model_config, variables, images)
+    return data_bn_init(model_config, variables, _first_batches(batches, BN_INIT_BATCHES))
 
 
 @dataclasses.dataclass
@@ -376,6 +436,9 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
         sharding = None if mesh is None else distributed.batch_sharding(mesh)
         batches = functools.partial(random_batches, train_images, train_labels,
                                     train_config.batch_size, train_config.seed, sharding=sharding)
+    if train_config.precise_bn and jax.process_count() > 1:
+        raise FsjaxError("train config: field 'precise_bn' works in one process only "
+                         "(set it to 0 for multi-process training)")
     if train_config.bn_init == "data" and not resuming:
         initial_variables = _bn_init_from_batches(model_config, train_config, initial_variables,
                                                   batches)
@@ -471,6 +534,8 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
                 or done == total
             if saving or len(pending) >= log_every:
                 fetch()
+            if done == train_config.total_steps and train_config.precise_bn:
+                state = _with_precise_batch_stats(model_config, train_config, state, batches)
             val_metrics = None
             if validate:
                 val_metrics = evaluate.evaluate(model, eval_variables(state),

@@ -5,6 +5,7 @@ dev extra: torch, onnxruntime, jax2onnx, ...) skip with a reason when it is abse
 instead when FSJAX_REQUIRE_ASSETS=1 (as CI sets it), so CI cannot silently lose a suite.
 """
 
+import contextlib
 import importlib
 import os
 import shutil
@@ -83,3 +84,24 @@ def pytest_collection_modifyitems(session, config, items):
         return _SLOW_FIRST.index(name) if name in _SLOW_FIRST else len(_SLOW_FIRST)
 
     items.sort(key=rank)  # stable: the order within and among the other files is kept
+
+
+@contextlib.contextmanager
+def float64_network():
+    """fsjax's network computing in float64 (x64 on, the compute dtype patched): the reference
+    that float32 gradients are scored against. This network's float32 gradients at
+    initialisation are ill-conditioned (batch norm over a few samples amplifies rounding to
+    ~1 % per parameter, whichever convolutions compute them), so two float32 forms compared
+    with each other say little; each compared with float64 says how far it is from exact."""
+    import jax
+    import jax.numpy as jnp
+
+    from fsjax import model
+
+    original = model._dtype
+    with jax.enable_x64(True):
+        model._dtype = lambda config: jnp.float64
+        try:
+            yield
+        finally:
+            model._dtype = original

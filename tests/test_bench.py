@@ -4,10 +4,11 @@ and the PyTorch peer computes the same function as fsjax."""
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import require_module
+from conftest import float64_network, require_module
 from fsjax import bench, cli, model
 from fsjax.config import ModelConfig
 
@@ -125,8 +126,14 @@ def test_torch_transcription_computes_the_same_function(torch_peer, aux, pyramid
 
 @pytest.mark.parametrize("aux,pyramid", CONFIGS)
 def test_torch_train_step_equals_fsjax_train_step(torch_peer, aux, pyramid):
-    """The peer behind the README's training ratio: same init, same batch -> the same loss
-    and gradient norm as fsjax's jitted train step (batch-norm in train mode, the bce loss)."""
+    """The peer behind the README's training ratio: same init, same batch -> the same loss as
+    fsjax's jitted train step (batch norm in train mode, the bce loss), and the same gradient.
+
+    The gradient is compared in float64 (both frameworks, XLA's own convolutions on fsjax's
+    side; test_model scores the fast forms against them): in float32 this network's gradient
+    at initialisation is ill-conditioned (conftest.float64_network), so two correct float32
+    implementations differ by up to ~1 % in its norm; each float32 norm must still be within
+    2 % of the float64 one."""
     import torch
 
     from fsjax import train
@@ -134,17 +141,38 @@ def test_torch_train_step_equals_fsjax_train_step(torch_peer, aux, pyramid):
 
     config = ModelConfig(size=32, aux=aux, pyramid=pyramid)
     train_config = TrainConfig(batch_size=2, augment=False, learning_rate=6e-4)
-    variables = model.init_variables(config, jax.random.PRNGKey(3))
+    variables = jax.tree_util.tree_map(np.asarray, model.init_variables(config, jax.random.PRNGKey(3)))
     rng = np.random.default_rng(4)
     images = rng.integers(0, 256, (2, 32, 32, 3)).astype(np.uint8)
     labels = (rng.random((2, 32, 32)) < 0.5).astype(np.uint8)
-    state = train.create_train_state(config, train_config, variables)
-    net = torch_peer.load_fsjax(torch_peer.FreespaceNetTorch(config), variables).train()
+    state = train.create_train_state(config, train_config, jax.tree_util.tree_map(jnp.asarray, variables))
     _, metrics = train.make_train_step(config, train_config)(state, images, labels)
-    image, aux_input = train.model_inputs(jax.numpy.asarray(images, jax.numpy.float32), config)
-    loss, norm = torch_peer.train_step(
-        net, torch.optim.Adam(net.parameters(), lr=6e-4), torch_peer.to_nchw(image),
-        torch_peer.to_nchw(aux_input) if aux else None, torch.from_numpy(labels.astype(np.int64)))
+    image, aux_input = train.model_inputs(jnp.asarray(images, jnp.float32), config)
+
+    def torch_step(dtype):
+        net = torch_peer.load_fsjax(torch_peer.FreespaceNetTorch(config), variables).train().to(dtype)
+        inputs = [torch_peer.to_nchw(x).to(dtype) if x is not None else None
+                  for x in (image, aux_input if aux else None)]
+        loss, norm = torch_peer.train_step(net, torch.optim.Adam(net.parameters(), lr=6e-4), *inputs,
+                                           torch.from_numpy(labels.astype(np.int64)))
+        return float(loss), float(norm)
+
+    with float64_network():
+        as64 = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), tree)
+        params, stats = as64(variables["params"]), as64(variables["batch_stats"])
+
+        def loss64(params):
+            logits, _ = model.FreespaceNet(config, kernels="xla").apply(
+                {"params": params, "batch_stats": stats}, as64(image),
+                as64(aux_input) if aux else None, train=True, mutable=["batch_stats"])
+            return train.segmentation_loss(logits, jnp.asarray(labels), train_config.loss)
+
+        norm64 = float(train._global_norm(jax.jit(jax.grad(loss64))(params)))
+
+    loss32, norm32 = torch_step(torch.float32)
+    _, torch_norm64 = torch_step(torch.float64)
     assert float(metrics["grad_norm"]) > 1e-3
-    np.testing.assert_allclose(float(loss), float(metrics["loss"]), rtol=1e-5)
-    np.testing.assert_allclose(float(norm), float(metrics["grad_norm"]), rtol=1e-4)
+    np.testing.assert_allclose(loss32, float(metrics["loss"]), rtol=1e-5)
+    np.testing.assert_allclose(torch_norm64, norm64, rtol=1e-6)
+    for norm in (norm32, float(metrics["grad_norm"])):
+        np.testing.assert_allclose(norm, norm64, rtol=0.02)

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import float64_network
 from fsjax import model, ops
 from fsjax.config import ModelConfig, from_dict, to_dict
 from fsjax.errors import FsjaxError
@@ -160,22 +161,39 @@ def _net(config: ModelConfig, fast: bool) -> model.FreespaceNet:
     return model.FreespaceNet(config, kernels="fast" if fast else "xla")
 
 
+def _loss_and_grads(config, kernels, variables, image, aux, target):
+    """Jitted (loss, logits), gradients of the network's cross-entropy in train mode (batch
+    norm on batch statistics), in the dtype of ``image``."""
+    def loss(params):
+        logits, _ = _net(config, kernels).apply({"params": params, "batch_stats": variables["batch_stats"]},
+                                                image, aux, train=True, mutable=["batch_stats"])
+        logp = jax.nn.log_softmax(logits)
+        return -jnp.mean(jnp.take_along_axis(logp, target[..., None], axis=-1)), logits
+    return jax.jit(jax.value_and_grad(loss, has_aux=True))(variables["params"])
+
+
+def _float64_gradients(config, variables, image, aux, target):
+    """The plain network's gradients computed in float64 throughout."""
+    with float64_network():
+        as64 = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), tree)
+        _, grads = _loss_and_grads(config, False, as64(variables), as64(image), as64(aux), target)
+        return jax.tree_util.tree_map(lambda g: np.asarray(g, np.float64), grads)
+
+
 def test_fast_forms_equal_plain_network_values_and_gradients(monkeypatch):
     """Size 64, batch 4: every fast form runs inside the network (the decoder's 3x3 conv sees
-    4 x 16 tiles, Winograd's threshold), and the fast network equals the plain one."""
+    4 x 16 tiles, Winograd's threshold), and the fast network equals the plain one.
+
+    Gradients: float32 gradients of this network are ill-conditioned (conftest.float64_network;
+    here XLA's own convolutions land ~0.4 % from the float64 gradient, fast and plain ~1 %
+    apart), so both float32 forms are scored against the float64 gradient, and the fast forms
+    must be no further from it than XLA's own (a 1 % error in one of their gradients fails)."""
     config = ModelConfig(size=64)
     variables = model.init_variables(config, jax.random.PRNGKey(0))
     image = jax.random.uniform(jax.random.PRNGKey(2), (4, 64, 64, 3), minval=-1, maxval=1)
     aux = jax.random.uniform(jax.random.PRNGKey(3), (4, 32, 32, 3), minval=-1, maxval=1)
-    target = jax.random.bernoulli(jax.random.PRNGKey(4), 0.5, (4, 64, 64)).astype(jnp.int32)
-
-    def loss_and_grads(fast):
-        def loss(params):
-            logits, _ = _net(config, fast).apply({"params": params, "batch_stats": variables["batch_stats"]},
-                                                 image, aux, train=True, mutable=["batch_stats"])
-            logp = jax.nn.log_softmax(logits)
-            return -jnp.mean(jnp.take_along_axis(logp, target[..., None], axis=-1)), logits
-        return jax.jit(jax.value_and_grad(loss, has_aux=True))(variables["params"])
+    rows, cols = jnp.arange(64)[:, None], jnp.arange(64)[None, :]
+    target = jnp.broadcast_to((rows >= 24 + cols // 8).astype(jnp.int32), (4, 64, 64))  # floor below a slanted edge
 
     calls = {}
     for name in ("conv3x3_winograd", "_conv_transpose_overlap_add", "conv_as_matmuls",
@@ -184,21 +202,32 @@ def test_fast_forms_equal_plain_network_values_and_gradients(monkeypatch):
             calls[_name] = calls.get(_name, 0) + 1
             return _fn(*args)
         monkeypatch.setattr(ops, name, counted)
-    (fast_loss, fast_logits), fast_grads = loss_and_grads(True)
+    (fast_loss, fast_logits), fast_grads = _loss_and_grads(config, True, variables, image, aux, target)
     monkeypatch.undo()
     assert set(calls) == {"conv3x3_winograd", "_conv_transpose_overlap_add", "conv_as_matmuls",
                           "_depthwise_stride1", "_pointwise"}, calls
-    (plain_loss, plain_logits), plain_grads = loss_and_grads(False)
+    (plain_loss, plain_logits), plain_grads = _loss_and_grads(config, False, variables, image, aux, target)
     scale = float(jnp.max(jnp.abs(plain_logits)))
     np.testing.assert_allclose(fast_logits, plain_logits, atol=1e-4 * scale)
     assert float(fast_loss) == pytest.approx(float(plain_loss), rel=1e-5)
+
+    exact = dict(jax.tree_util.tree_flatten_with_path(
+        _float64_gradients(config, variables, image, aux, target))[0])
+    largest = max(float(np.abs(leaf).max()) for leaf in exact.values())
     plain_flat = dict(jax.tree_util.tree_flatten_with_path(plain_grads)[0])
-    largest = max(float(np.abs(leaf).max()) for leaf in plain_flat.values())
+    errors = {}
     for path, fast_leaf in jax.tree_util.tree_flatten_with_path(fast_grads)[0]:
-        plain_leaf = np.asarray(plain_flat[path], np.float64)
-        if np.abs(plain_leaf).max() < 1e-6 * largest:
+        if np.abs(exact[path]).max() < 1e-6 * largest:
             # analytically zero: a batch norm's bias whose output only reaches 1x1 conv + batch norm
             assert jax.tree_util.keystr(path).endswith("['project']['bn']['bias']"), path
             continue
-        error = np.linalg.norm(np.asarray(fast_leaf) - plain_leaf) / max(np.linalg.norm(plain_leaf), 1e-30)
-        assert error < 1e-3, f"{jax.tree_util.keystr(path)}: gradient differs by {error:.2g} (L2, relative)"
+        norm = np.linalg.norm(exact[path])
+        errors[jax.tree_util.keystr(path)] = tuple(
+            float(np.linalg.norm(np.asarray(leaf, np.float64) - exact[path]) / norm)
+            for leaf in (fast_leaf, plain_flat[path]))
+    worst = max(errors, key=lambda k: errors[k][0])
+    print(f"worst fast leaf {worst}: fast {errors[worst][0]:.2g}, plain {errors[worst][1]:.2g} from float64")
+    for path, (fast_error, plain_error) in errors.items():
+        assert fast_error < 0.05, f"{path}: the fast gradient is {fast_error:.2g} from float64's"
+        assert fast_error <= 2 * plain_error + 1e-4, \
+            f"{path}: the fast gradient is {fast_error:.2g} from float64's, XLA's own {plain_error:.2g}"

@@ -331,7 +331,7 @@ def test_bad_messages_are_logged_and_the_node_keeps_answering(ros):
          "fewer than step x height"),
         ("frame size", lambda s: camera.image_message(np.full((100, 100, 3), 90, np.uint8), s),
          "another aspect ratio"),
-        ("camera_info K zeros", None, "focal lengths must be positive"),
+        ("camera_info K zeros", None, "(fx, the focal length) must be positive"),
         # A black frame (lens cap on): flat, so all free; no ray meets a border.
         ("nothing projects", lambda s: camera.image_message(np.zeros((HEIGHT, WIDTH, 3),
                                                                      np.uint8), s),

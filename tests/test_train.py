@@ -137,9 +137,11 @@ def test_cli_train_then_eval_json(tmp_path, capsys):
 
 
 # bfloat16 training (`--dtype bfloat16`) follows the float32 trajectory: 8 steps on one fixed
-# batch from the same init, the loss per step within BF16_LOSS_REL of float32's (measured: see
-# the report), and it falls as float32's does.
-BF16_LOSS_REL = 0.05
+# batch from the same init, the loss per step within BF16_LOSS_GAP x the starting loss of
+# float32's, and it falls as float32's does. The gap is absolute: the loss falls ~25x in 8 steps,
+# and near the end a relative gap measures bfloat16's 3 significant digits, not divergence
+# (measured: at most 0.025 x the starting loss, at step 4 of 8).
+BF16_LOSS_GAP = 0.05
 BF16_STEPS = 8
 
 
@@ -158,7 +160,7 @@ def test_bfloat16_training_follows_the_float32_trajectory():
     f32, bf16 = np.asarray(losses["float32"]), np.asarray(losses["bfloat16"])
     print("float32", np.round(f32, 4), "bfloat16", np.round(bf16, 4))
     assert np.all(np.isfinite(bf16))
-    np.testing.assert_allclose(bf16, f32, rtol=BF16_LOSS_REL)
+    np.testing.assert_allclose(bf16, f32, rtol=0, atol=BF16_LOSS_GAP * f32[0])
     assert bf16[-1] < 0.7 * bf16[0] and f32[-1] < 0.7 * f32[0]
 
 
@@ -188,3 +190,26 @@ def test_fit_from_python_logs_and_stops_on_a_nan_gradient(tmp_path):
     assert all(np.isfinite(r["loss"]) and np.isfinite(r["grad_norm"]) for r in records)
     assert any((tmp_path / "tensorboard").iterdir())
     assert checkpoint.manager(tmp_path / checkpoint.LAST, keep=5).latest_step() == 2
+
+
+def test_precise_batch_stats_make_eval_mode_compute_train_mode_on_those_frames():
+    """After precise BN on one batch, eval mode (running statistics) on that batch computes
+    what train mode (its batch statistics) computes; the training-time running averages do not."""
+    from fsjax import model
+
+    images, _ = tiny_dataset(n=4)
+    config = ModelConfig(size=SIZE)
+    variables = model.init_variables(config, jax.random.PRNGKey(1))
+    net = model.FreespaceNet(config)
+    image, aux = train.model_inputs(jnp.asarray(images, jnp.float32), config)
+    train_mode, _ = net.apply(variables, image, aux, train=True, mutable=["batch_stats"])
+    scale = float(jnp.max(jnp.abs(train_mode)))
+    assert float(jnp.max(jnp.abs(net.apply(variables, image, aux) - train_mode))) > 0.1 * scale
+    precise = train.precise_batch_stats(config, variables, [images])
+    np.testing.assert_allclose(net.apply(precise, image, aux), train_mode, atol=1e-3 * scale)
+    # the weights are untouched, every layer's statistics replaced
+    assert jax.tree_util.tree_all(jax.tree_util.tree_map(
+        lambda a, b: bool(np.array_equal(a, b)), precise["params"], variables["params"]))
+    changed = jax.tree_util.tree_map(lambda a, b: not np.allclose(a, b), precise["batch_stats"],
+                                     variables["batch_stats"])
+    assert all(jax.tree_util.tree_leaves(changed))
