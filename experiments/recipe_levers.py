@@ -32,6 +32,7 @@ LEVERS = {
     "multiscale": (["--aug-scale-max", "1.5"], "none", None),
     "ema_0.99": (["--ema", "0.99"], "none", None),
     "bn_init_data": (["--bn-init", "data", "--warmup-steps", "20"], "none", None),
+    "precise_bn": (["--precise-bn", "16"], "none", None),
     "softmax_ce": (["--loss", "softmax_ce"], "none", None),
     "ce_lovasz": (["--loss", "ce_lovasz"], "none", None),
     "robust": (["--recipe", "robust"], "none", None),
