@@ -148,6 +148,43 @@ def create_train_state(model_config: ModelConfig, train_config: TrainConfig,
 BN_INIT_BATCHES = 4  # batches whose statistics bn_init="data" pools
 
 
+def batch_norm_moments(model_config: ModelConfig, variables: dict, images,
+                       train: bool = False) -> dict:
+    """``{layer path: (mean, mean of squares)}`` of every batch-norm layer's input, per channel
+    (float64, host), averaged over the batches ``images`` (``(B, S, S, 3)`` float/uint8
+    [0, 255] at model size), the network in eval mode or, with ``train``, in train mode."""
+    model = FreespaceNet(model_config)
+
+    @jax.jit
+    def moments(variables, batch):
+        found = {}
+
+        def record(next_fun, args, kwargs, context):
+            if isinstance(context.module, nn.BatchNorm) and context.method_name == "__call__":
+                x = args[0].astype(jnp.float32)
+                found[context.module.path] = (jnp.mean(x, axis=(0, 1, 2)),
+                                              jnp.mean(jnp.square(x), axis=(0, 1, 2)))
+            return next_fun(*args, **kwargs)
+
+        image, aux = model_inputs(jnp.asarray(batch, jnp.float32), model_config)
+        with nn.intercept_methods(record):
+            model.apply(variables, image, aux, train=train, mutable=["batch_stats"] if train else False)
+        return found
+
+    totals = None
+    for batch in images:
+        found = moments(variables, batch)
+        totals = found if totals is None else jax.tree_util.tree_map(jnp.add, totals, found)
+    return {path: tuple(np.asarray(total, np.float64) / len(images) for total in pair)
+            for path, pair in totals.items()}
+
+
+def _layer(tree: dict, path) -> dict:
+    for name in path:
+        tree = tree[name]
+    return tree
+
+
 def data_bn_init(model_config: ModelConfig, variables: dict, images, scope: str = "backbone") -> dict:
     """``variables`` with each batch-norm layer under ``scope`` rescaled so that its train mode
     (batch statistics) computes what its eval mode computed (TrainConfig.bn_init="data").
@@ -165,40 +202,15 @@ def data_bn_init(model_config: ModelConfig, variables: dict, images, scope: str 
       images: a sequence of ``(B, S, S, 3)`` float/uint8 [0, 255] batches at model size.
       scope: the top-level module whose layers are changed (default the ImageNet backbone).
     """
-    model = FreespaceNet(model_config)
+    from fsjax.model import BN_EPSILON
 
-    @jax.jit
-    def moments(variables, batch):
-        found = {}
-
-        def record(next_fun, args, kwargs, context):
-            if isinstance(context.module, nn.BatchNorm) and context.method_name == "__call__":
-                x = args[0].astype(jnp.float32)
-                found[context.module.path] = (jnp.mean(x, axis=(0, 1, 2)),
-                                              jnp.mean(jnp.square(x), axis=(0, 1, 2)))
-            return next_fun(*args, **kwargs)
-
-        image, aux = model_inputs(jnp.asarray(batch, jnp.float32), model_config)
-        with nn.intercept_methods(record):
-            model.apply(variables, image, aux)
-        return found
-
-    totals = None
-    for batch in images:
-        found = moments(variables, batch)
-        totals = found if totals is None else jax.tree_util.tree_map(jnp.add, totals, found)
-    count = len(images)
     params = flax.core.unfreeze(jax.tree_util.tree_map(np.asarray, variables["params"]))
     stats = flax.core.unfreeze(jax.tree_util.tree_map(np.asarray, variables["batch_stats"]))
-    from fsjax.model import BN_EPSILON
-    for path, (mean_sum, square_sum) in totals.items():
+    for path, (mu, square) in batch_norm_moments(model_config, variables, images).items():
         if path[0] != scope:
             continue
-        mu = np.asarray(mean_sum, np.float64) / count
-        s2 = np.maximum(np.asarray(square_sum, np.float64) / count - mu ** 2, 0.0)
-        p, b = params, stats
-        for name in path:
-            p, b = p[name], b[name]
+        s2 = np.maximum(square - mu ** 2, 0.0)
+        p, b = _layer(params, path), _layer(stats, path)
         a = p["scale"] / np.sqrt(b["var"] + BN_EPSILON)
         c = p["bias"] - a * b["mean"]
         p["scale"] = (a * np.sqrt(s2 + BN_EPSILON)).astype(np.float32)
@@ -218,37 +230,11 @@ def precise_batch_stats(model_config: ModelConfig, variables: dict, images) -> d
       variables: ``{'params', 'batch_stats'}``.
       images: a sequence of ``(B, S, S, 3)`` float/uint8 [0, 255] batches at model size.
     """
-    model = FreespaceNet(model_config)
-
-    @jax.jit
-    def moments(variables, batch):
-        found = {}
-
-        def record(next_fun, args, kwargs, context):
-            if isinstance(context.module, nn.BatchNorm) and context.method_name == "__call__":
-                x = args[0].astype(jnp.float32)
-                found[context.module.path] = (jnp.mean(x, axis=(0, 1, 2)),
-                                              jnp.mean(jnp.square(x), axis=(0, 1, 2)))
-            return next_fun(*args, **kwargs)
-
-        image, aux = model_inputs(jnp.asarray(batch, jnp.float32), model_config)
-        with nn.intercept_methods(record):
-            model.apply(variables, image, aux, train=True, mutable=["batch_stats"])
-        return found
-
-    totals = None
-    for batch in images:
-        found = moments(variables, batch)
-        totals = found if totals is None else jax.tree_util.tree_map(jnp.add, totals, found)
     stats = flax.core.unfreeze(jax.tree_util.tree_map(np.asarray, variables["batch_stats"]))
-    for path, (mean_sum, square_sum) in totals.items():
-        layer = stats
-        for name in path:
-            layer = layer[name]
-        mean = np.asarray(mean_sum, np.float64) / len(images)
+    for path, (mean, square) in batch_norm_moments(model_config, variables, images, train=True).items():
+        layer = _layer(stats, path)
         layer["mean"] = mean.astype(np.float32)
-        layer["var"] = np.maximum(np.asarray(square_sum, np.float64) / len(images) - mean ** 2,
-                                  0.0).astype(np.float32)
+        layer["var"] = np.maximum(square - mean ** 2, 0.0).astype(np.float32)
     return {"params": variables["params"], "batch_stats": stats}
 
 

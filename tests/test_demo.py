@@ -9,11 +9,13 @@ from conftest import require_module
 from fsjax import pointcloud
 from fsjax.cli import main
 
-# Quality floors of `fsjax demo --quick` on its 8 held-out synthetic scenes, set from the
-# measured mIoU (0.695, README) with a margin of ~0.1; predicting one class everywhere scores
-# about 0.3. A demo that stops learning fails.
-MIOU_FLOOR = 0.60
-IOU_FREE_FLOOR = 0.55
+# Quality floors of `fsjax demo --quick` on its 8 held-out synthetic scenes, between what it
+# measures (mIoU 0.745, freespace IoU 0.792; README) and what a network that learned nothing
+# scores there (measured with the demo's learning rate set to 1e-9: 0.690 / 0.763; the crop
+# rule's non-free top is right whatever the network says, and the floor is mostly free): a
+# demo that stops learning fails here, and its point clouds are empty (checked below).
+MIOU_FLOOR = 0.72
+IOU_FREE_FLOOR = 0.775
 
 
 def test_demo_quick_writes_every_output(tmp_path, capsys, monkeypatch, assets_dir):

@@ -1,4 +1,5 @@
-"""Training levers of issue 19: weight EMA (exact resume), warm-up, Lovasz loss, bn_init="data"."""
+"""Training levers of issue 19: weight EMA (exact resume), warm-up, Lovasz loss, bn_init="data",
+precise BN."""
 
 import itertools
 
@@ -162,3 +163,22 @@ def test_fit_with_bn_init_data_and_warmup_trains(tmp_path):
     result = run_fit(tmp_path / "run", images, labels, config)
     assert int(result.state.step) == 4
     assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(result.state.params))
+
+
+@pytest.mark.parametrize("ema", [0.0, 0.9])
+def test_fit_with_precise_bn_saves_the_statistics_of_its_final_weights(tmp_path, ema):
+    """precise_bn: the checkpoint inference loads holds precise_batch_stats of the weights it
+    holds (the EMA when kept), measured on the first unaugmented training batches."""
+    images, labels = tiny_dataset()
+    config = TrainConfig(epochs=2, samples_per_epoch=8, batch_size=4, eval_every=0, ema=ema,
+                         precise_bn=2)
+    result = run_fit(tmp_path / "run", images, labels, config)
+    model_config, variables, _ = checkpoint.load_for_inference(tmp_path / "run")
+    first = [batch for batch, _ in itertools.islice(
+        random_batches(images, labels, config.batch_size, config.seed), 2)]
+    expected = train.precise_batch_stats(model_config, variables, first)
+    leaves_close(variables["batch_stats"], expected["batch_stats"], atol=1e-5)
+    trained = result.state.ema if ema else result.state
+    running = trained["batch_stats"] if ema else trained.batch_stats
+    assert max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(
+        jax.tree_util.tree_leaves(running), jax.tree_util.tree_leaves(variables["batch_stats"]))) < 1e-5
