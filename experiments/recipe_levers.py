@@ -10,12 +10,17 @@ with ``--resume``. CamVid's test split is never read (the holdout spec has none)
     python experiments/recipe_levers.py --seeds 0 1            # README budget: 12 x 368, batch 8
     python experiments/recipe_levers.py --levers paper ema --seeds 0 1 2
     python experiments/recipe_levers.py --quick                # smoke run on tiny synthetic data
+    # a small real indoor set: 50 NYUv2 train frames, scored on NYUv2's official test split
+    python experiments/recipe_levers.py --levers paper robust --seeds 0 \
+        --data "nyu:$HOME/data/nyu?min_floor=0.05&n=50" --val-data "nyu:$HOME/data/nyu?min_floor=0.05" \
+        --epochs 6 --samples-per-epoch 200 --section recipe_levers_nyu
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import statistics
 import sys
 from pathlib import Path
@@ -47,6 +52,10 @@ def parse_args(argv):
     parser.add_argument("--camvid", default=str(common.CAMVID), help="SegNet-layout CamVid folder")
     parser.add_argument("--holdout", default="0016E5", help="held-out sequence prefix(es)")
     parser.add_argument("--data", help="a dataset spec with ?holdout= instead of --camvid/--holdout")
+    parser.add_argument("--val-data", help="score on this spec's val split instead of --data's "
+                                           "(e.g. a real set whose train frames are not --data's)")
+    parser.add_argument("--section", default="recipe_levers",
+                        help="the RESULTS.md section the table is written into")
     parser.add_argument("--pretrained", default=str(common.PRETRAINED), help="ImageNet .tflite ('' = none)")
     parser.add_argument("--levers", nargs="+", choices=tuple(LEVERS), help="default: all")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
@@ -144,20 +153,23 @@ def main(argv=None) -> int:
         spec = quick_dataset(runs / "quick_data")
     else:
         spec = args.data or f"camvid:{args.camvid}?holdout={args.holdout}"
+    val_spec = args.val_data or spec
     try:
-        val = load_dataset(spec, "val")
+        val = load_dataset(val_spec, "val")
     except FsjaxError as error:
         print(f"recipe_levers: {error}", file=sys.stderr)
         return 2
     cache = runs / "scores.json"
     scores = json.loads(cache.read_text()) if cache.exists() else {}
     budget = f"{args.epochs}x{args.samples_per_epoch}b{args.batch_size}s{args.size}"
+    # runs on another --data than the default get a folder of their own
+    data_folder = re.sub(r"[^\w.=-]+", "_", spec)[-80:] if args.data else ""
     rows = []
     for lever in levers:
         flags, tta, source = LEVERS[lever]
         for seed in args.seeds:
-            run = runs / budget / (source or lever) / f"seed{seed}"
-            key = f"{spec}|{budget}|{lever}|{seed}"
+            run = runs / budget / data_folder / (source or lever) / f"seed{seed}"
+            key = f"{spec}|{budget}|{lever}|{seed}" + (f"|{val_spec}" if args.val_data else "")
             if key not in scores:
                 train_run(spec, run, LEVERS[source][0] if source else flags, seed, args)
                 scores[key] = score(run, val, tta)
@@ -166,16 +178,18 @@ def main(argv=None) -> int:
             rows.append(dict(scores[key], lever=lever, seed=seed))
     table = summary_table(rows)
     print(table)
+    scored_on = (f"`{val_spec}` (its val split, {len(val)} frames)" if args.val_data
+                 else f"every frame of the held-out group ({len(val)} frames)")
     body = "\n".join([
-        "## Recipe levers on a held-out sequence (issue 19)", "",
-        f"Each lever alone, trained on `{spec}` (train split: the other sequences) at "
+        f"## Recipe levers on frames the model never saw (issue 19): `{args.section}`", "",
+        f"Each lever alone, trained on `{spec}` (its train split) at "
         f"{args.epochs} epochs x {args.samples_per_epoch} frames, batch {args.batch_size}, "
         f"size {args.size}, {'no' if not args.pretrained else 'ImageNet'} backbone; scored on "
-        f"every frame of the held-out group ({len(val)} frames), final weights (EMA where kept), "
+        f"{scored_on}, final weights (EMA where kept), "
         f"no validation during training. Mean ± sample standard deviation over seeds "
         f"{', '.join(map(str, args.seeds))}.", "", table, "",
         common.provenance("recipe_levers.py", argv)])
-    common.write_section(Path(args.results), "recipe_levers", body)
+    common.write_section(Path(args.results), args.section, body)
     return 0
 
 

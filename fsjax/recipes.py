@@ -10,7 +10,8 @@ Flags given beside ``--recipe`` override the preset's fields.
   reproducible.
 * ``robust`` - a proposal for scenes the model never saw: the paper's augmentation plus
   photometric jitter (contrast, gamma, hue/saturation, noise, JPEG) and random-scale crops,
-  weight EMA 0.99, bn_init="data", a 20-step warm-up and softmax CE + Lovasz. Each of its
+  weight EMA 0.99, bn_init="data", a 20-step warm-up, softmax CE + Lovasz and precise batch
+  norm (16 batches) after the last step. Each of its
   levers is measured alone by ``experiments/recipe_levers.py``; the preset is to be set from
   those measurements.
 """
@@ -38,7 +39,8 @@ class Recipe:
 RECIPES = {
     "paper": Recipe(train={}, augment=AugmentConfig()),
     "robust": Recipe(
-        train={"loss": "ce_lovasz", "ema": 0.99, "bn_init": "data", "warmup_steps": 20},
+        train={"loss": "ce_lovasz", "ema": 0.99, "bn_init": "data", "warmup_steps": 20,
+               "precise_bn": 16},
         augment=AugmentConfig(hsv_jitter=True, contrast_std=0.2, gamma_std=0.25, noise_std=6.0,
                               jpeg_prob=0.3, scale_min=1.0, scale_max=1.5)),
 }

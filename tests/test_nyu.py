@@ -49,6 +49,22 @@ def test_floor_mat_and_min_floor_options(nyu_root):
     assert floored.names == ("1",)
 
 
+def test_n_keeps_evenly_spaced_frames(nyu_root):
+    for number in range(4, 20, 2):                    # more train frames: 0, 2, 4, ..., 18
+        cv2.imwrite(str(nyu_root / "nyu_images" / f"{number}.jpg"), np.zeros((6, 8, 3), np.uint8))
+        cv2.imwrite(str(nyu_root / "nyu_labels40" / f"{number}.png"), np.full((6, 8), FLOOR, np.uint8))
+    train = list(range(0, 20, 2))
+    scipy.io.savemat(nyu_root / "splits.mat", {"trainNdxs": np.array(train)[:, None] + 1,
+                                               "testNdxs": np.array([[2], [4]])})
+    assert load_dataset(f"nyu:{nyu_root}", "train").names == tuple(map(str, train))
+    assert load_dataset(f"nyu:{nyu_root}?n=4", "train").names == ("0", "6", "12", "18")
+    assert load_dataset(f"nyu:{nyu_root}?n=1", "train").names == ("0",)
+    with pytest.raises(FsjaxError, match="'n=11': the train split has 10 frames"):
+        load_dataset(f"nyu:{nyu_root}?n=11", "train")
+    with pytest.raises(FsjaxError, match="'n=x' must be a positive integer"):
+        load_dataset(f"nyu:{nyu_root}?n=x", "train")
+
+
 def test_bad_options_and_files_are_one_line_errors(nyu_root, tmp_path_factory):
     with pytest.raises(FsjaxError, match="floor_mat=2"):
         load_dataset(f"nyu:{nyu_root}?floor_mat=2")

@@ -39,7 +39,7 @@ CLASSES = 40
 
 
 def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
-             min_floor: float = 0.0) -> Dataset:
+             min_floor: float = 0.0, n: Optional[int] = None) -> Dataset:
     """One official split of NYU Depth V2's labelled frames as a :class:`Dataset`.
 
     Args:
@@ -48,6 +48,8 @@ def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
       floor_mat: floor mats are free too.
       min_floor: keep only frames whose free share is at least this (0..1), e.g. 0.05 to
         leave out frames that show hardly any floor.
+      n: keep ``n`` of the frames left, evenly spaced in frame order (frames are numbered
+        scene by scene, so this spreads a small set over the split's scenes); None = all.
 
     Raises:
       FsjaxError: bad split or option, or listing every problem with the files.
@@ -56,6 +58,8 @@ def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
         raise FsjaxError(f"nyu: unknown split {split!r}; expected one of {', '.join(SPLITS)}")
     if not 0.0 <= min_floor < 1.0:
         raise FsjaxError(f"nyu: option 'min_floor={min_floor}' must be in [0, 1)")
+    if n is not None and n < 1:
+        raise FsjaxError(f"nyu: option 'n={n}' must be a positive integer")
     root = Path(root).expanduser().resolve()
     where = f"nyu dataset {root}"
     if not root.is_dir():
@@ -76,11 +80,18 @@ def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
     table[[FLOOR, FLOOR_MAT] if floor_mat else [FLOOR]] = FREE
     labels = table[classes]
     keep = (labels == FREE).mean(axis=(1, 2)) >= min_floor
+    if n is not None:
+        kept = np.flatnonzero(keep)
+        if n > len(kept):
+            raise FsjaxError(f"nyu: option 'n={n}': the {split} split has {len(kept)} frames "
+                             f"with min_floor={min_floor:g}")
+        keep[:] = False
+        keep[kept[np.linspace(0, len(kept) - 1, n).round().astype(int)]] = True
     frames, labels = frames[keep], np.ascontiguousarray(labels[keep])
     for array in (frames, labels):
         array.setflags(write=False)
     names = tuple(p.name for p, k in zip(pairs, keep) if k)
-    options = f"?floor_mat={int(floor_mat)}&min_floor={min_floor:g}"
+    options = f"?floor_mat={int(floor_mat)}&min_floor={min_floor:g}" + (f"&n={n}" if n else "")
     return Dataset(frames, labels, names, f"nyu:{root}{options} [{split}]")
 
 

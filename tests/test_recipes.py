@@ -1,0 +1,50 @@
+"""fsjax.recipes: the named presets, and flags overriding them."""
+
+import argparse
+import dataclasses
+
+import pytest
+
+from fsjax import recipes
+from fsjax.config import TrainConfig
+from fsjax.data.augment import AugmentConfig
+from fsjax.errors import FsjaxError
+
+BUDGET = TrainConfig(epochs=12, samples_per_epoch=368, batch_size=8, seed=3)
+
+
+def parsed(*flags):
+    parser = argparse.ArgumentParser()
+    recipes.add_recipe_arguments(parser)
+    return parser.parse_args(list(flags))
+
+
+def test_paper_is_the_paper_recipe_and_keeps_the_budget():
+    train, augment = recipes.configs_from_args(parsed("--recipe", "paper"), BUDGET)
+    assert train == BUDGET                            # every recipe field at its paper value
+    assert augment == AugmentConfig()
+
+
+def test_robust_sets_every_recipe_field_it_names():
+    train, augment = recipes.configs_from_args(parsed("--recipe", "robust"), BUDGET)
+    assert (train.loss, train.ema, train.bn_init, train.warmup_steps, train.precise_bn) == \
+        ("ce_lovasz", 0.99, "data", 20, 16)
+    assert (train.epochs, train.samples_per_epoch, train.batch_size, train.seed) == (12, 368, 8, 3)
+    assert augment.hsv_jitter and augment.scale_max == 1.5 and augment.jpeg_prob == 0.3
+    assert set(recipes.RECIPES["robust"].train) <= set(recipes.RECIPE_FIELDS)
+
+
+def test_flags_override_the_preset():
+    train, augment = recipes.configs_from_args(
+        parsed("--recipe", "robust", "--ema", "0", "--precise-bn", "0", "--aug-scale-max", "1.2"), BUDGET)
+    assert (train.ema, train.precise_bn, train.loss) == (0.0, 0, "ce_lovasz")
+    assert (augment.scale_min, augment.scale_max) == (1.0, 1.2)
+    train, augment = recipes.configs_from_args(parsed("--aug-hue", "5"), BUDGET)
+    assert augment == dataclasses.replace(AugmentConfig(), hsv_jitter=True, hue_std_deg=5.0)
+
+
+def test_unknown_recipe_and_field_are_errors():
+    with pytest.raises(FsjaxError, match="--recipe must be one of paper, robust"):
+        recipes.configs("fast", BUDGET)
+    with pytest.raises(FsjaxError, match="unknown field"):
+        recipes.configs("paper", BUDGET, momentum=0.9)
