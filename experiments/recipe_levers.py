@@ -24,24 +24,34 @@ import re
 import statistics
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
-# lever -> (extra `fsjax train` flags, test-time augmentation, the run it re-scores or None)
+
+class Lever(NamedTuple):
+    flags: list                   # extra `fsjax train` flags
+    tta: str = "none"             # test-time augmentation when scoring
+    source: str | None = None     # the lever whose run it re-scores (None: its own run)
+    ema: bool = True              # score the weight EMA where the run kept one
+
+
 LEVERS = {
-    "paper": (["--recipe", "paper"], "none", None),
-    "tta_flip": ([], "flip", "paper"),
-    "photometric": (["--aug-contrast", "0.2", "--aug-gamma", "0.25", "--aug-hue", "5",
-                     "--aug-saturation", "0.1", "--aug-noise", "6", "--aug-jpeg", "0.3"], "none", None),
-    "multiscale": (["--aug-scale-max", "1.5"], "none", None),
-    "ema_0.99": (["--ema", "0.99"], "none", None),
-    "bn_init_data": (["--bn-init", "data", "--warmup-steps", "20"], "none", None),
-    "precise_bn": (["--precise-bn", "16"], "none", None),
-    "softmax_ce": (["--loss", "softmax_ce"], "none", None),
-    "ce_lovasz": (["--loss", "ce_lovasz"], "none", None),
-    "robust": (["--recipe", "robust"], "none", None),
-    "robust_tta": ([], "flip", "robust"),
+    "paper": Lever(["--recipe", "paper"]),
+    "tta_flip": Lever([], "flip", "paper"),
+    "photometric": Lever(["--aug-contrast", "0.2", "--aug-gamma", "0.25", "--aug-hue", "5",
+                          "--aug-saturation", "0.1", "--aug-noise", "6", "--aug-jpeg", "0.3"]),
+    "multiscale": Lever(["--aug-scale-max", "1.5"]),
+    "ema_0.99": Lever(["--ema", "0.99"]),
+    "bn_init_data": Lever(["--bn-init", "data", "--warmup-steps", "20"]),
+    "precise_bn": Lever(["--precise-bn", "16"]),
+    "softmax_ce": Lever(["--loss", "softmax_ce"]),
+    "ce_lovasz": Lever(["--loss", "ce_lovasz"]),
+    "robust": Lever(["--recipe", "robust"]),
+    "robust_tta": Lever([], "flip", "robust"),
+    # robust's last-step weights and running BN statistics: what its EMA + precise BN add
+    "robust_last": Lever([], "none", "robust", ema=False),
 }
 QUICK_LEVERS = ("paper", "tta_flip", "robust")
 METRICS = ("iou_free", "miou", "false_free", "false_free_bottom")
@@ -109,11 +119,11 @@ def train_run(spec: str, out: Path, lever_flags: list, seed: int, args) -> None:
         raise SystemExit(f"recipe_levers: training {out} failed")
 
 
-def score(out: Path, val, tta: str) -> dict:
+def score(out: Path, val, tta: str, ema: bool = True) -> dict:
     from fsjax import checkpoint, evaluate
     from fsjax.model import FreespaceNet
 
-    config, variables, meta = checkpoint.load_for_inference(out)
+    config, variables, meta = checkpoint.load_for_inference(out, ema=ema)
     metrics = evaluate.evaluate(FreespaceNet(config), variables, val.frames, val.labels, tta=tta)
     return dict(metrics, weights=meta["weights"])
 
@@ -132,8 +142,8 @@ def summary_table(rows: list) -> str:
         cells = []
         for key in METRICS:
             values = [100 * r[key] for r in group]
-            spread = statistics.stdev(values) if len(values) > 1 else 0.0
-            cells.append(f"{statistics.mean(values):.1f} ± {spread:.1f}")
+            spread = f" ± {statistics.stdev(values):.1f}" if len(values) > 1 else ""  # one seed: no spread
+            cells.append(f"{statistics.mean(values):.1f}{spread}")
         mean = statistics.mean(r["iou_free"] for r in group)
         delta = f"{100 * (mean - base):+.1f}" if base is not None else "–"
         lines.append(f"| {lever} | {len(group)} | {' | '.join(cells)} | {delta} |")
@@ -166,13 +176,13 @@ def main(argv=None) -> int:
     data_folder = re.sub(r"[^\w.=-]+", "_", spec)[-80:] if args.data else ""
     rows = []
     for lever in levers:
-        flags, tta, source = LEVERS[lever]
+        flags, tta, source, ema = LEVERS[lever]
         for seed in args.seeds:
             run = runs / budget / data_folder / (source or lever) / f"seed{seed}"
             key = f"{spec}|{budget}|{lever}|{seed}" + (f"|{val_spec}" if args.val_data else "")
             if key not in scores:
-                train_run(spec, run, LEVERS[source][0] if source else flags, seed, args)
-                scores[key] = score(run, val, tta)
+                train_run(spec, run, LEVERS[source].flags if source else flags, seed, args)
+                scores[key] = score(run, val, tta, ema)
                 runs.mkdir(parents=True, exist_ok=True)
                 cache.write_text(json.dumps(scores, indent=2))  # after each run: resumable
             rows.append(dict(scores[key], lever=lever, seed=seed))
