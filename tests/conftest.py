@@ -28,6 +28,22 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 def pytest_sessionfinish(session, exitstatus):
     if _SESSION_CACHE:
         shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
+    # Under FSJAX_REQUIRE_ASSETS=1 (CI) a skipped test fails the run, whatever skipped it: a
+    # passing CI run then means every test ran. xdist workers report to the controller.
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    if (os.environ.get("FSJAX_REQUIRE_ASSETS") == "1" and reporter is not None
+            and reporter.stats.get("skipped") and session.exitstatus == pytest.ExitCode.OK):
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def pytest_terminal_summary(terminalreporter):
+    skipped = terminalreporter.stats.get("skipped", [])
+    if os.environ.get("FSJAX_REQUIRE_ASSETS") == "1" and skipped:
+        terminalreporter.write_line(f"FSJAX_REQUIRE_ASSETS=1: {len(skipped)} test(s) skipped, so this "
+                                    f"run fails (CI must run every test):", red=True)
+        for report in skipped:
+            reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else report.longrepr
+            terminalreporter.write_line(f"  {report.nodeid}: {reason}")
 
 
 SHARED_DIR = Path(__file__).resolve().parents[1].parent / "shared"
