@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from fsjax.data.spec import load_dataset
+from fsjax.data.spec import load_dataset, load_dataset_by_size
 from fsjax.errors import FsjaxError
 
 
@@ -34,6 +34,15 @@ def test_folder_holdout_groups_by_prefix(tmp_path):
         load_dataset(f"folder:{tmp_path}?holdout=lab", "test")
     with pytest.raises(FsjaxError, match="leaves no train frames"):
         load_dataset(f"folder:{tmp_path}?holdout=hall,lab,yard", "train")
+
+
+def test_eval_reads_a_folder_holdout(tmp_path):
+    """`fsjax eval --data "folder:...?holdout=P"` loads through load_dataset_by_size."""
+    write_folder(tmp_path, ["hall_1", "lab_1", "lab_2"])
+    [val] = load_dataset_by_size(f"folder:{tmp_path}?holdout=lab", "val")
+    assert val.names == ("lab_1", "lab_2")
+    with pytest.raises(FsjaxError, match="unknown option"):
+        load_dataset_by_size(f"folder:{tmp_path}?hold=lab", "val")
 
 
 def test_folder_holdout_with_split_folders_takes_val_from_train_and_val(tmp_path):

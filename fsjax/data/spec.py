@@ -143,10 +143,11 @@ def load_dataset(spec: str, split: str = "train") -> Dataset:
 
 def load_dataset_by_size(spec: str, split: str = "test") -> list[Dataset]:
     """:func:`load_dataset`, but a ``folder:`` dataset may hold frames of several sizes: one
-    :class:`Dataset` per size (other kinds: a list of one)."""
+    :class:`Dataset` per size (other kinds, and ``?holdout=``, which needs one size: a list
+    of one)."""
     scheme, _, rest = spec.partition(":")
     location, _, query = rest.partition("?")
-    if scheme != "folder" or split not in SPLITS:
+    if scheme != "folder" or split not in SPLITS or "holdout" in _parse_options(spec, query):
         return [load_dataset(spec, split)]
     _check_options("folder", _parse_options(spec, query), ())
     return load_folder_by_size(_required_path("folder", location), split)
