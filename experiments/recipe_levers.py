@@ -135,7 +135,7 @@ def summary_table(rows: list) -> str:
         by_lever.setdefault(row["lever"], []).append(row)
     paper = by_lever.get("paper")
     base = statistics.mean(r["iou_free"] for r in paper) if paper else None
-    lines = ["| lever | seeds | leave-out freespace IoU (%) | mIoU (%) | false free (%) | "
+    lines = ["| lever | seeds | freespace IoU on the unseen frames (%) | mIoU (%) | false free (%) | "
              "false free, bottom third (%) | Δ IoU vs paper (points) |",
              "|---|---|---|---|---|---|---|"]
     for lever, group in by_lever.items():
