@@ -11,9 +11,10 @@ Flags given beside ``--recipe`` override the preset's fields.
 * ``robust`` - a proposal for scenes the model never saw: the paper's augmentation plus
   photometric jitter (contrast, gamma, hue/saturation, noise, JPEG) and random-scale crops,
   weight EMA 0.99, bn_init="data", a 20-step warm-up, softmax CE + Lovasz and precise batch
-  norm (16 batches) after the last step. Each of its
-  levers is measured alone by ``experiments/recipe_levers.py``; the preset is to be set from
-  those measurements.
+  norm (16 batches) after the last step. Measured (seed 0, experiments/RESULTS.md): +3.0
+  freespace IoU points over ``paper`` on a CamVid sequence it never saw, +10.0 on NYU's test
+  rooms after 50 training frames; the default stays ``paper`` until the seed spread is
+  measured. ``experiments/recipe_levers.py`` measures each of its levers alone.
 """
 
 from __future__ import annotations

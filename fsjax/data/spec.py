@@ -147,9 +147,10 @@ def load_dataset_by_size(spec: str, split: str = "test") -> list[Dataset]:
     of one)."""
     scheme, _, rest = spec.partition(":")
     location, _, query = rest.partition("?")
-    if scheme != "folder" or split not in SPLITS or "holdout" in _parse_options(spec, query):
+    options = _parse_options(spec, query) if scheme == "folder" else {}
+    if scheme != "folder" or split not in SPLITS or "holdout" in options:
         return [load_dataset(spec, split)]
-    _check_options("folder", _parse_options(spec, query), ())
+    _check_options("folder", options, ())
     return load_folder_by_size(_required_path("folder", location), split)
 
 
