@@ -154,6 +154,27 @@ def test_folder_loads(tmp_path, cache):
                                   frames)
 
 
+def test_folder_of_mixed_sizes_is_resized_to_the_common_size(tmp_path, cache, capsys):
+    frames, masks = make_folder(tmp_path, count=3, height=12, width=16)
+    rng = np.random.default_rng(1)
+    big = rng.integers(0, 256, (24, 20, 3), dtype=np.uint8)
+    big_mask = np.zeros((24, 20), np.uint8)
+    big_mask[9:] = 255
+    write_image(tmp_path / "images" / "f1b.png", big[..., ::-1])
+    write_image(tmp_path / "masks" / "f1b.png", big_mask)
+    dataset = load_folder(tmp_path)
+    assert dataset.names == ("f0", "f1", "f1b", "f2")                  # file order kept
+    assert dataset.frames.shape == (4, 12, 16, 3) and not dataset.frames.flags.writeable
+    np.testing.assert_array_equal(dataset.frames[[0, 1, 3]], frames)  # common size untouched
+    np.testing.assert_array_equal(dataset.frames[2], cv2.resize(big, (16, 12),
+                                                                interpolation=cv2.INTER_AREA))
+    expected_mask = cv2.resize((big_mask > 0).astype(np.uint8), (16, 12),
+                               interpolation=cv2.INTER_NEAREST)
+    np.testing.assert_array_equal(dataset.labels[2], expected_mask)
+    assert set(np.unique(dataset.labels[2])) == {0, 1}
+    assert "1 of 4 resized to 16x12" in capsys.readouterr().err
+
+
 def test_folder_uses_split_subfolders(tmp_path, cache):
     train_frames, _ = make_folder(tmp_path / "train", count=3, seed=1)
     val_frames, _ = make_folder(tmp_path / "val", count=2, seed=2)
@@ -191,20 +212,19 @@ def test_folder_two_missing_masks_both_named(tmp_path, cache):
 def test_folder_every_kind_of_problem_in_one_error(tmp_path, cache):
     make_folder(tmp_path, count=3, height=12, width=16)
     write_image(tmp_path / "masks" / "orphan.png", np.zeros((12, 16), np.uint8))  # no frame
-    write_image(tmp_path / "images" / "small.png", np.zeros((6, 8, 3), np.uint8))  # odd size
-    write_image(tmp_path / "masks" / "small.png", np.zeros((6, 8), np.uint8))
+    write_image(tmp_path / "images" / "small.png", np.zeros((6, 8, 3), np.uint8))  # other size:
+    write_image(tmp_path / "masks" / "small.png", np.zeros((6, 8), np.uint8))      # not a problem
     write_image(tmp_path / "masks" / "f0.png", np.zeros((10, 16), np.uint8))  # mask size
     write_image(tmp_path / "masks" / "f1.png", np.arange(12 * 16, dtype=np.uint8).reshape(12, 16))
     (tmp_path / "images" / "f2.png").write_bytes(b"not a png")  # unreadable
     with pytest.raises(FsjaxError) as error:
         load_folder(tmp_path)
     problems = problems_of(error)
-    assert str(error.value).splitlines()[0].endswith("5 problems found")
+    assert str(error.value).splitlines()[0].endswith("4 problems found")
     expected_starts = ["masks/orphan.png: no frame",
                        "masks/f0.png: mask is 10x16 but its frame",
                        "masks/f1.png: mask has 192 distinct values",
-                       "images/f2.png: not a readable",
-                       "images/small.png: frame is 6x8, expected 12x16"]
+                       "images/f2.png: not a readable"]
     for start in expected_starts:
         assert sum(problem.startswith(start) for problem in problems) == 1, (start, problems)
 

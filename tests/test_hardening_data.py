@@ -150,13 +150,13 @@ def test_every_problem_of_a_dataset_in_one_error(tmp_path, capsys):
     write(data / "masks" / "b.png", mask(H, W + 8))                      # mask size
     write(data / "masks" / "c.png", np.arange(H * W, dtype=np.uint8).reshape(H, W))  # values
     (data / "images" / "d.png").write_bytes(b"\x89PNG\r\n\x1a\n")          # truncated
-    write(data / "images" / "e.png", frame(5, H + 2, W))                  # other frame size
-    write(data / "masks" / "e.png", mask(H + 2, W))
+    write(data / "images" / "e.png", frame(5, H + 2, W))     # another frame size: resized, no
+    write(data / "masks" / "e.png", mask(H + 2, W))          # problem
     rc, lines = train(capsys, f"folder:{data}", tmp_path)
     assert rc == 2
     check_problems(lines, f"folder dataset {data}",
                    ["images/a.png: no mask", "masks/b.png: mask is", "masks/c.png: mask has",
-                    "images/d.png: truncated PNG", f"images/e.png: frame is {H + 2}x{W}"])
+                    "images/d.png: truncated PNG"])
 
 
 def test_debug_flag_shows_the_traceback(tmp_path):

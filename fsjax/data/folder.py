@@ -8,9 +8,12 @@ otherwise every split reads ``ROOT`` itself, so train and val are the same frame
 
 from __future__ import annotations
 
+import dataclasses
+import sys
 from pathlib import Path
 from typing import Optional
 
+import cv2
 import numpy as np
 
 from fsjax.data.dataset import Dataset
@@ -23,16 +26,51 @@ def load_folder(root: str | Path, split: str = "train") -> Dataset:
 
     Labels: mask 0 -> 0 (obstacle), non-zero -> 1 (free); folder masks have no ignore value.
 
+    Frames of several sizes (users' own photos) are resized to the most common size (frames
+    by area, masks by nearest neighbour), with a note on stderr: the network squashes the same
+    bottom crop of every frame to its square input whatever the frame's size, so this changes
+    what it sees only by one resampling. To score each frame at its own size, use
+    :func:`load_folder_by_size`.
+
     Raises:
       FsjaxError: listing every problem found (missing folder, no images, frame without
-        mask or mask without frame, unreadable file, colour or non-binary mask, frame or
-        mask of another size).
+        mask or mask without frame, unreadable file, colour or non-binary mask, mask of
+        another size than its frame).
     """
     root, base, where, show, pairs, problems = _folder_pairs(root, split)
     decoded = decode_pairs(pairs, read_binary_mask, show, problems, description=str(base))
+    if decoded is None and pairs:
+        # Refused: frames of several sizes (or real problems, which this raises with).
+        return _resized_to_common_size(load_folder_by_size(root, split), pairs, root, split)
     raise_if_problems(where, problems)
     frames, labels = decoded
     return Dataset(frames, labels, tuple(p.name for p in pairs), f"folder:{root} [{split}]")
+
+
+def _resized_to_common_size(groups: list[Dataset], pairs, root: Path, split: str) -> Dataset:
+    """One :class:`Dataset` of the per-size ``groups``, in file order, every frame at the
+    size most frames have."""
+    if len(groups) == 1:
+        return dataclasses.replace(groups[0], source=f"folder:{root} [{split}]")
+    common = max(groups, key=lambda group: len(group.names))
+    height, width = common.frames.shape[1:3]
+    by_name = {}
+    for group in groups:
+        for frame, label, name in zip(group.frames, group.labels, group.names):
+            if frame.shape[:2] != (height, width):
+                frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
+                label = cv2.resize(label, (width, height), interpolation=cv2.INTER_NEAREST)
+            by_name[name] = (frame, label)
+    names = tuple(pair.name for pair in pairs)
+    frames = np.stack([by_name[name][0] for name in names])
+    labels = np.stack([by_name[name][1] for name in names])
+    for array in (frames, labels):
+        array.setflags(write=False)
+    resized = len(names) - len(common.names)
+    print(f"folder dataset {root} [{split}]: frames of {len(groups)} sizes; {resized} of "
+          f"{len(names)} resized to {width}x{height}, the size most of them have", file=sys.stderr)
+    return Dataset(frames, labels, names, f"folder:{root} [{split}, {resized} frames resized "
+                                          f"to {width}x{height}]")
 
 
 def load_folder_by_size(root: str | Path, split: str = "train") -> list[Dataset]:

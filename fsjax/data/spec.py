@@ -143,8 +143,8 @@ def load_dataset(spec: str, split: str = "train") -> Dataset:
 
 def load_dataset_by_size(spec: str, split: str = "test") -> list[Dataset]:
     """:func:`load_dataset`, but a ``folder:`` dataset may hold frames of several sizes: one
-    :class:`Dataset` per size (other kinds, and ``?holdout=``, which needs one size: a list
-    of one)."""
+    :class:`Dataset` per size (other kinds, and ``?holdout=``, whose folder frames are resized
+    to one size by :func:`~fsjax.data.folder.load_folder`: a list of one)."""
     scheme, _, rest = spec.partition(":")
     location, _, query = rest.partition("?")
     options = _parse_options(spec, query) if scheme == "folder" else {}
