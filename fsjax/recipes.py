@@ -45,7 +45,7 @@ RECIPES = {
         augment=AugmentConfig(hsv_jitter=True, contrast_std=0.2, gamma_std=0.25, noise_std=6.0,
                               jpeg_prob=0.3, scale_min=1.0, scale_max=1.5)),
 }
-DEFAULT_RECIPE = "paper"
+DEFAULT_RECIPE = "robust"
 
 # Flag -> AugmentConfig field, for the augmentation strengths a user may override.
 AUGMENT_FLAGS = {"aug_contrast": "contrast_std", "aug_gamma": "gamma_std",

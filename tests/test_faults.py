@@ -132,7 +132,9 @@ def start_full_disk(root: Path, data: Path):
     quote = lambda parts: " ".join(f"'{p}'" for p in parts)  # noqa: E731
     script = FULL_DISK_SCRIPT.format(
         full_command=quote(train_command(data, root / "full" / "run")),
-        small_command=quote(train_command(data, root / "small" / "run")))
+        # The 110 MB tmpfs holds one checkpoint of the paper recipe's state and not two; the
+        # default recipe's checkpoints also hold the weight EMA (140 MB each).
+        small_command=quote(train_command(data, root / "small" / "run", "--recipe", "paper")))
     return Run(["unshare", "-m", "sh", "-c", script], root / "unshare.log", ROOT=str(root))
 
 

@@ -39,8 +39,17 @@ def test_flags_override_the_preset():
         parsed("--recipe", "robust", "--ema", "0", "--precise-bn", "0", "--aug-scale-max", "1.2"), BUDGET)
     assert (train.ema, train.precise_bn, train.loss) == (0.0, 0, "ce_lovasz")
     assert (augment.scale_min, augment.scale_max) == (1.0, 1.2)
-    train, augment = recipes.configs_from_args(parsed("--aug-hue", "5"), BUDGET)
+    train, augment = recipes.configs_from_args(parsed("--recipe", "paper", "--aug-hue", "5"), BUDGET)
     assert augment == dataclasses.replace(AugmentConfig(), hsv_jitter=True, hue_std_deg=5.0)
+
+
+def test_the_default_is_robust():
+    # robust beat paper on a CamVid sequence neither saw, by more than the seed spread
+    # (experiments/RESULTS.md, section recipe_levers); paper stays one flag away.
+    assert recipes.configs_from_args(parsed(), BUDGET) == \
+        recipes.configs_from_args(parsed("--recipe", "robust"), BUDGET)
+    assert recipes.configs_from_args(parsed(), BUDGET) != \
+        recipes.configs_from_args(parsed("--recipe", "paper"), BUDGET)
 
 
 def test_unknown_recipe_and_field_are_errors():
