@@ -8,13 +8,17 @@ Flags given beside ``--recipe`` override the preset's fields.
 * ``paper`` - exactly the paper's recipe as fsjax trained it before issue 19 (BCE, the paper's
   augmentation, no EMA, folded batch norm as loaded, no warm-up): its ablations stay
   reproducible.
-* ``robust`` - a proposal for scenes the model never saw: the paper's augmentation plus
+* ``robust`` - the default, for scenes the model never saw: the paper's augmentation plus
   photometric jitter (contrast, gamma, hue/saturation, noise, JPEG) and random-scale crops,
   weight EMA 0.99, bn_init="data", a 20-step warm-up, softmax CE + Lovasz and precise batch
-  norm (16 batches) after the last step. Measured (seed 0, experiments/RESULTS.md): +3.0
-  freespace IoU points over ``paper`` on a CamVid sequence it never saw, +10.0 on NYU's test
-  rooms after 50 training frames; the default stays ``paper`` until the seed spread is
-  measured. ``experiments/recipe_levers.py`` measures each of its levers alone.
+  norm (16 batches) after the last step. Measured (experiments/RESULTS.md, section
+  recipe_levers): on a CamVid sequence neither saw, 0.950 +- 0.001 freespace IoU against
+  ``paper``'s 0.925 +- 0.005 (seeds 0 and 1; its worse seed 2.0 points above paper's better
+  one); +10.0 points on NYU's test rooms after 50 training frames (seed 0).
+  ``experiments/recipe_levers.py`` measures each of its levers alone.
+
+:class:`~fsjax.config.TrainConfig`'s own defaults stay the paper's; the default recipe is
+``fsjax train``'s (``DEFAULT_RECIPE``).
 """
 
 from __future__ import annotations
