@@ -584,13 +584,14 @@ def train_and_evaluate(data: str, out_dir: Path, model_config: ModelConfig,
                          f"or choose another --out")
     train_set = load_dataset(data, "train")
     val_spec = val_data or data
-    try:
-        val_set = load_dataset(val_spec, val_split)
-    except FsjaxError as error:
-        if val_data:
-            raise
-        _warn(f"no validation set ({error}); training without validation")
-        val_set = None
+    val_set = None
+    if train_config.eval_every:  # with --eval-every 0 it is never scored: do not load (render) it
+        try:
+            val_set = load_dataset(val_spec, val_split)
+        except FsjaxError as error:
+            if val_data:
+                raise
+            _warn(f"no validation set ({error}); training without validation")
     images, labels = prepare(train_set, model_config.size)
 
     initial = None

@@ -45,11 +45,22 @@ pixel ``(u, v)`` has direction ``R @ ((u - cx) / fx, (v - cy) / fy, 1)`` from th
 of ``geometry.camera_to_base``, so a ground point the renderer finds projects back
 (``geometry.ground_to_pixels``) onto the pixel that saw it.
 
-**Appearance**: floors are procedural tiles, wood planks or carpet noise (colours per scene),
-boxes and walls get flat colours with noise, pits are dark; Lambert shading from a random light
-plus ambient, a gain and colour tint, Gaussian sensor noise, optional motion blur (the mean of
-three sub-frames with the camera moved forward and turned slightly; labels, depth and boundary
-belong to the middle one).
+**Appearance** (:mod:`.sampling` and :mod:`.shading`): rooms, corridors and halls of
+realistic size with a ceiling and lights; walls in mostly neutral paint with baseboards, doors
+and windows; tables with legs, chairs, people-like shapes, sofas, shelves, clutter, cables, rugs
+(free); six floor materials (tiles, wood, carpet, concrete, vinyl, marble) in real-world
+palettes, some scenes in saturated colours; ceiling point lights with fall-off, a directional
+fill, soft contact shadows, mirror reflections on glossy floors; exposure and white balance,
+vignetting, image-space motion blur, a highlight roll-off, Gaussian sensor noise, JPEG
+compression (host, :func:`load_synthetic`), optional sub-frame motion blur (the mean of three
+sub-frames with the camera moved forward and turned slightly; labels, depth and boundary belong
+to the middle one). None of it changes a label. Cameras are a robot's (0.2-1.0 m high) or
+hand-held (1.0-1.6 m), 0-35 deg down, 50-90 deg field of view.
+
+**Shading passes** (per frame): trace every ray; the floor's one material, chosen per scene with
+``lax.switch`` (a per-pixel select of six materials cost more than the trace); rugs only in
+scenes that have one; lighting per pixel; mirror rays only in scenes with a glossy floor
+(``lax.cond``). On CPU frames are rendered one after another (a scan) so these stay branches.
 
 Scenes are sampled on the host with NumPy from a seed (:func:`sample_scene`, deterministic), then
 rendered on device by :func:`render` (jitted, vmapped over pixels and over the batch).
@@ -59,7 +70,7 @@ On CPU, pixels are traced in chunks of 16384 rays and frames one after another (
 there than one vmap over everything); on accelerators the whole batch is one vmap.
 
 Modules: :mod:`.scene` (the arrays), :mod:`.sampling` (random scenes), :mod:`.raycast`,
-:mod:`.shading`, :mod:`.boundary`, :mod:`.render`, :mod:`.dataset`.
+:mod:`.shading`, :mod:`.boundary`, :mod:`.rendering`, :mod:`.dataset`.
 """
 
 from fsjax.data.synthetic.boundary import Boundary, scene_boundary

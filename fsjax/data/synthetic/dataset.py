@@ -28,7 +28,8 @@ def load_synthetic(split: str = "train", seed: int = 0, n: int | None = None, wi
                    height: int = 360, motion_blur: bool = False, fixed_camera: bool = False,
                    batch: int = 8) -> Dataset:
     """A :class:`~fsjax.data.Dataset` of ``n`` rendered frames (default DEFAULT_SIZES[split])
-    with 0/1 labels (no ignore); cached, arrays read-only."""
+    with 0/1 labels (no ignore), some JPEG-compressed (:func:`jpeg_artefacts`); cached,
+    arrays read-only."""
     if split not in SPLITS:
         raise FsjaxError(f"synthetic: split {split!r} is not one of {', '.join(SPLITS)}")
     n = DEFAULT_SIZES[split] if n is None else n
@@ -40,11 +41,29 @@ def load_synthetic(split: str = "train", seed: int = 0, n: int | None = None, wi
         images.append(np.asarray(frames.rgb))
         labels.append(np.asarray(frames.free))
     frames_np, labels_np = np.concatenate(images), np.concatenate(labels)
+    frames_np = np.stack([jpeg_artefacts(frame, key) for frame, key in zip(frames_np, seeds)])
     frames_np.setflags(write=False)
     labels_np.setflags(write=False)
     names = tuple(f"synthetic_{seed}_{split}_{i:05d}" for i in range(n))
     source = f"synthetic:?seed={seed}&n={n}&width={width}&height={height} ({split})"
     return Dataset(frames_np, labels_np, names, source)
+
+
+JPEG_SHARE = 0.6           # share of frames passed through JPEG compression
+JPEG_QUALITY = (35, 95)    # its quality range
+
+
+def jpeg_artefacts(rgb: np.ndarray, key) -> np.ndarray:
+    """The camera's JPEG compression, on the host (OpenCV): for JPEG_SHARE of the frames, at a
+    quality drawn from JPEG_QUALITY; deterministic from the frame's seed ``key``."""
+    import cv2
+
+    rng = np.random.default_rng((*np.atleast_1d(key), 7))
+    if rng.random() >= JPEG_SHARE:
+        return rgb
+    quality = int(rng.integers(JPEG_QUALITY[0], JPEG_QUALITY[1] + 1))
+    ok, data = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return cv2.imdecode(data, cv2.IMREAD_COLOR)[..., ::-1] if ok else rgb
 
 
 def write_folder(root, split: str = "test", seed: int = 0, n: int = 16, width: int = 480,

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fsjax.data.synthetic.scene import (BOX, FLOOR, LOWER_FLOOR, MAX_BOXES, MAX_HOLES, MAX_STEPS,
-                                        PIT_BOTTOM, PIT_WALL, SKY, Scene)
+                                        CEILING, PIT_BOTTOM, PIT_WALL, SKY, Scene)
 
 _EPS_T = 1e-4
 _INF = jnp.inf
@@ -97,6 +97,25 @@ def segment_blocked(o, q, scene: Scene):
     return jnp.any(scene.box_valid & (t_near <= t_far) & (t_near < 1.0) & (t_far > 0.0))
 
 
+def _ceiling_t(o, d, scene: Scene):
+    """Ray parameter to the ceiling plane (inf: no ceiling, or the ray does not go up)."""
+    up = scene.ceiling_valid & (d[2] > 1e-9)
+    return jnp.where(up, (scene.ceiling_z - o[2]) / jnp.where(up, d[2], 1.0), _INF)
+
+
+def upward_hit(o, d, scene: Scene):
+    """First hit of a ray that leaves the floor upwards (a reflection): only boxes and the
+    ceiling can be hit. Returns t (inf: none), surface id (BOX, CEILING or SKY), normal, box."""
+    t_box, box_n = _box_hits(o, d, scene)
+    first = jnp.argmin(t_box)
+    t_ceiling = _ceiling_t(o, d, scene)
+    on_box = t_box[first] < t_ceiling
+    t = jnp.minimum(t_box[first], t_ceiling)
+    surface = jnp.where(jnp.isfinite(t), jnp.where(on_box, BOX, CEILING), SKY)
+    normal = jnp.where(on_box, box_n[first], jnp.array([0.0, 0.0, -1.0]))
+    return t, surface, normal, first
+
+
 def trace(o, d, scene: Scene):
     """First hit of one ray ``o + t d`` (t > 0): t (inf: none), surface id, normal, box index."""
     down = d[2] < -1e-9
@@ -135,20 +154,22 @@ def trace(o, d, scene: Scene):
     wall_local_n = -signs[None, :, None, None] * jnp.eye(2)[None, None]            # (1, 2, 2, 2) inward
     wall_n = rotate(wall_local_n, scene.hole_yaw[:, None, None])            # (K, 2, 2, 2)
     wall_n = jnp.concatenate([wall_n, jnp.zeros(wall_n.shape[:-1] + (1,))], -1).reshape(-1, 3)
-    # Boxes.
+    # Boxes and the ceiling.
     t_box, box_n = _box_hits(o, d, scene)
+    t_ceiling = _ceiling_t(o, d, scene)
 
     def ok_t(t, ok):
         return jnp.where(ok & (t > _EPS_T), t, _INF).reshape(-1)
 
     ts = jnp.concatenate([ok_t(t_floor, floor_ok), ok_t(t_tread, tread_ok),
-                          ok_t(t_bottom, bottom_ok), ok_t(t_wall, wall_ok), t_box])
+                          ok_t(t_bottom, bottom_ok), ok_t(t_wall, wall_ok), t_box, t_ceiling[None]])
     n_k, n_h = MAX_STEPS, MAX_HOLES
     surfaces = np.concatenate([[FLOOR], [LOWER_FLOOR] * n_k, [PIT_BOTTOM] * n_h,
-                               [PIT_WALL] * 4 * n_h, [BOX] * MAX_BOXES]).astype(np.int32)
+                               [PIT_WALL] * 4 * n_h, [BOX] * MAX_BOXES, [CEILING]]).astype(np.int32)
     box_index = np.concatenate([np.zeros(1 + n_k + 5 * n_h, np.int32),
-                                np.arange(MAX_BOXES, dtype=np.int32)])
-    normals = jnp.concatenate([jnp.broadcast_to(up_n, (1 + n_k + n_h, 3)), wall_n, box_n])
+                                np.arange(MAX_BOXES, dtype=np.int32), [0]])
+    normals = jnp.concatenate([jnp.broadcast_to(up_n, (1 + n_k + n_h, 3)), wall_n, box_n,
+                               -up_n[None]])
     first = jnp.argmin(ts)
     t = ts[first]
     hit = jnp.isfinite(t)

@@ -15,7 +15,7 @@ from fsjax.data.synthetic.boundary import Boundary, scene_boundary
 from fsjax.data.synthetic.raycast import drivable, map_rays, ray_chunk, rotate, trace
 from fsjax.data.synthetic.sampling import sample_scene
 from fsjax.data.synthetic.scene import FLOOR, SKY, Scene, stack
-from fsjax.data.synthetic.shading import shade_pixel
+from fsjax.data.synthetic.shading import shade
 from fsjax.errors import FsjaxError
 
 
@@ -56,12 +56,30 @@ def _sub_frame(scene: Scene, cam: geometry.Camera, width: int, height: int, offs
     forward = rotate(jnp.array([1.0, 0.0]), yaw) * offset * scene.blur_shift
     origin = origin.at[:2].add(forward)
 
-    def pixel(d):  # one ray: vmapped (or chunk-mapped) over all pixels
-        t, surface, normal, box = trace(origin, d, scene)
-        return t, surface, shade_pixel(origin, d, t, surface, normal, box, cam.fx, scene)
-
-    t, surface, rgb = map_rays(pixel, rays, ray_chunk())
+    chunk = ray_chunk()
+    t, surface, normal, box = map_rays(lambda d: trace(origin, d, scene), rays, chunk)
+    rgb = shade(origin, rays, t, surface, normal, box, cam.fx, scene, chunk)
     return origin, rays, t, surface, rgb
+
+
+def _camera_effects(rgb, scene: Scene):
+    """``(H, W, 3)`` scene radiance -> the camera's picture (before noise), in [0, 1]: motion
+    blur along a line of ``scene.blur_px`` pixels, exposure and white balance, vignetting, a
+    soft highlight roll-off. Labels stay those of the sharp frame."""
+    height, width, _ = rgb.shape
+    step = 0.25 * scene.blur_px * jnp.array([jnp.sin(scene.blur_angle), jnp.cos(scene.blur_angle)])
+    rows, cols = jnp.arange(height), jnp.arange(width)
+
+    def shifted(k):  # the frame moved k steps along the blur, edges repeated
+        dy, dx = jnp.round(k * step).astype(jnp.int32)
+        return rgb[jnp.clip(rows - dy, 0, height - 1)][:, jnp.clip(cols - dx, 0, width - 1)]
+
+    rgb = sum(shifted(k) for k in range(-2, 3)) / 5.0
+    v, u = jnp.meshgrid(jnp.linspace(-1.0, 1.0, height), jnp.linspace(-1.0, 1.0, width),
+                        indexing="ij")
+    falloff = 1.0 - scene.vignette * (u * u + v * v) / 2.0
+    rgb = rgb * scene.gain * scene.tint * falloff[..., None]
+    return jnp.where(rgb < 0.8, rgb, 0.8 + 0.2 * jnp.tanh((rgb - 0.8) / 0.2))
 
 
 def _render_one(scene: Scene, cam: geometry.Camera, width: int, height: int, sub_frames: int,
@@ -74,10 +92,10 @@ def _render_one(scene: Scene, cam: geometry.Camera, width: int, height: int, sub
         if offset == 0:
             rays, t, surface = rays_k, t_k, surface_k
             origin = origin_k
-    rgb = rgb_sum / sub_frames * scene.gain * scene.tint
+    rgb = _camera_effects((rgb_sum / sub_frames).reshape(height, width, 3), scene)
     key = jax.random.PRNGKey(scene.noise_seed)
     noisy = rgb * 255.0 + scene.noise_sigma * jax.random.normal(key, rgb.shape)
-    image = jnp.clip(jnp.round(noisy), 0, 255).astype(jnp.uint8).reshape(height, width, 3)
+    image = jnp.clip(jnp.round(noisy), 0, 255).astype(jnp.uint8)
     hit = surface != SKY
     points = jnp.where(hit[:, None], origin + t[:, None] * rays, 0.0)
     points = points.at[:, 2].set(jnp.where(surface == FLOOR, 0.0, points[:, 2]))  # exactly z = 0
@@ -108,7 +126,11 @@ def render(scenes: Scene, cams: geometry.Camera, width: int, height: int,
     if sub_frames < 1 or sub_frames % 2 == 0:
         raise FsjaxError(f"synthetic render: 'sub_frames' must be odd and >= 1, got {sub_frames}")
     one = lambda sc: _render_one(sc[0], sc[1], width, height, sub_frames, boundary)  # noqa: E731
-    return map_rays(one, (scenes, cams), 1 if ray_chunk() else None)
+    if ray_chunk() is None:
+        return jax.vmap(one)((scenes, cams))
+    # CPU: frames one after another (a scan), so each frame's lax.switch / lax.cond on its own
+    # scene's floor stays a real branch instead of a select of every branch.
+    return jax.lax.map(one, (scenes, cams))
 
 
 def cameras(configs: Sequence[CameraConfig]) -> geometry.Camera:

@@ -12,8 +12,10 @@ import numpy as np
 
 from fsjax.errors import FsjaxError
 
-MAX_BOXES = 12
+MAX_BOXES = 20           # walls, doors, windows, furniture legs and tops, people, clutter
 MAX_HOLES = 2
+MAX_LIGHTS = 2           # ceiling lights (point lights with inverse-square fall-off)
+MAX_RUGS = 2             # rugs: floor of another material, still free
 MAX_STEPS = 6
 EDGE_SAMPLES = 1601       # per edge: <= 1 cm apart for edges up to 16 m
 EDGE_SPACING_M = 0.01
@@ -21,10 +23,14 @@ LEDGE_LENGTH_M = 16.0     # the ledge line is a segment this long centred on the
 EDGE_COUNT = 4 * MAX_BOXES + 4 * MAX_HOLES + 1
 FREE_SIDE_M = 2e-3        # a boundary sample is tested at this offset into the free side
 MAX_RANGE_M = 8.0         # range of sampled cameras (CameraConfig.max_range_m)
-FLOOR_TILES, FLOOR_WOOD, FLOOR_CARPET = 0, 1, 2
+# Floor materials (Scene.floor_kind).
+FLOOR_TILES, FLOOR_WOOD, FLOOR_CARPET, FLOOR_CONCRETE, FLOOR_VINYL, FLOOR_MARBLE = range(6)
+FLOOR_KINDS = 6
+# Box materials (Scene.box_material): painted plaster, wood, fabric, metal, window (emissive).
+PAINT, WOOD, FABRIC, METAL, WINDOW = range(5)
 
 # Surface ids of the first hit.
-SKY, FLOOR, LOWER_FLOOR, BOX, PIT_BOTTOM, PIT_WALL = range(6)
+SKY, FLOOR, LOWER_FLOOR, BOX, PIT_BOTTOM, PIT_WALL, CEILING = range(7)
 
 
 class Scene(NamedTuple):
@@ -35,8 +41,19 @@ class Scene(NamedTuple):
     ``box_valid (B,) bool``; ``hole_center (K, 2)``, ``hole_half (K, 2)``, ``hole_yaw (K,)``,
     ``hole_depth (K,)``, ``hole_valid (K,)``; ``drop_point (2,)``, ``drop_normal (2,)`` unit,
     ``drop_rise ()``, ``drop_run ()``, ``drop_steps () int32`` in 1..MAX_STEPS,
-    ``drop_valid () bool``; ``clearance ()`` robot height, metres.
-    Appearance: ``floor_kind () int32`` (FLOOR_TILES/WOOD/CARPET), ``floor_colors (3, 3)``,
+    ``drop_valid () bool``; ``clearance ()`` robot height, metres; ``ceiling_z ()`` and
+    ``ceiling_valid () bool`` (a ceiling plane: not free, like everything but the floor).
+    Appearance: ``box_material (B,) int32`` (PAINT, WOOD, FABRIC, METAL, WINDOW),
+    ``box_base (B,)`` baseboard height on the box (0: none), ``base_color (3,)``;
+    ``rug_center (R, 2)``, ``rug_half (R, 2)``, ``rug_yaw (R,)``, ``rug_colors (R, 2, 3)``,
+    ``rug_valid (R,)`` (rugs are texture only: free floor);
+    ``light_pos (L, 3)``, ``light_power (L,)``, ``light_valid (L,)`` ceiling point lights
+    (inverse-square fall-off); ``occlusion ()`` strength of the soft
+    contact shadows (under and around boxes, where walls meet the floor); ``floor_gloss ()``
+    mirror reflection of boxes, ceiling and lights in the floor (0: matte);
+    ``ceiling_color (3,)``; ``vignette ()`` corner darkening; ``blur_px ()`` image-space motion
+    blur length in pixels, ``blur_angle ()`` its direction;
+    ``floor_kind () int32`` (FLOOR_TILES ... FLOOR_MARBLE), ``floor_colors (3, 3)``,
     ``floor_scale ()`` metres, ``floor_angle ()``, ``floor_offset (2,)``, ``floor_seed () uint32``,
     ``lower_tint ()``, ``pit_color (3,)``, ``sky_color (3,)``, ``light_dir (3,)`` unit towards the
     light, ``ambient ()``, ``gain ()``, ``tint (3,)``, ``noise_sigma ()`` (0-255 units),
@@ -62,6 +79,25 @@ class Scene(NamedTuple):
     drop_steps: np.ndarray
     drop_valid: np.ndarray
     clearance: np.ndarray
+    ceiling_z: np.ndarray
+    ceiling_valid: np.ndarray
+    box_material: np.ndarray
+    box_base: np.ndarray
+    base_color: np.ndarray
+    rug_center: np.ndarray
+    rug_half: np.ndarray
+    rug_yaw: np.ndarray
+    rug_colors: np.ndarray
+    rug_valid: np.ndarray
+    light_pos: np.ndarray
+    light_power: np.ndarray
+    light_valid: np.ndarray
+    occlusion: np.ndarray
+    floor_gloss: np.ndarray
+    ceiling_color: np.ndarray
+    vignette: np.ndarray
+    blur_px: np.ndarray
+    blur_angle: np.ndarray
     floor_kind: np.ndarray
     floor_colors: np.ndarray
     floor_scale: np.ndarray
@@ -82,31 +118,54 @@ class Scene(NamedTuple):
 
 
 def make_scene(boxes: Sequence[dict] = (), holes: Sequence[dict] = (), dropoff: dict | None = None,
-               clearance: float = 1.0, **appearance) -> Scene:
+               clearance: float = 1.0, ceiling: float | None = None, lights: Sequence[dict] = (),
+               rugs: Sequence[dict] = (), **appearance) -> Scene:
     """A :class:`Scene` (NumPy arrays) from lists of primitives, e.g. for a hand-built test.
 
     Args:
       boxes: dicts with ``center (x, y)``, ``half (hx, hy)``, ``z (bottom, top)``, optional
-        ``yaw`` (radians) and ``color`` (RGB in [0, 1]); at most MAX_BOXES.
+        ``yaw`` (radians), ``color`` (RGB in [0, 1]), ``material`` (PAINT ...) and ``base``
+        (baseboard height); at most MAX_BOXES.
       holes: dicts with ``center``, ``half``, ``depth``, optional ``yaw``; at most MAX_HOLES.
       dropoff: dict with ``point (x, y)``, ``normal (x, y)`` (towards the drop), ``rise``,
         optional ``run`` (default 0.3) and ``steps`` (default 1: a ledge), or None.
       clearance: robot height; boxes whose bottom is lower block the floor under them.
+      ceiling: height of a ceiling plane, or None (open above).
+      lights: dicts with ``pos (x, y, z)`` and ``power``; at most MAX_LIGHTS.
+      rugs: dicts with ``center``, ``half``, optional ``yaw`` and ``colors`` (2 RGB: field,
+        border); at most MAX_RUGS.
       appearance: any appearance field of :class:`Scene` (defaults: grey tiles, soft light,
         no noise, no blur).
     """
-    if len(boxes) > MAX_BOXES or len(holes) > MAX_HOLES:
-        raise FsjaxError(f"synthetic scene: at most {MAX_BOXES} boxes and {MAX_HOLES} holes, "
-                         f"got {len(boxes)} and {len(holes)}")
+    if (len(boxes) > MAX_BOXES or len(holes) > MAX_HOLES or len(lights) > MAX_LIGHTS
+            or len(rugs) > MAX_RUGS):
+        raise FsjaxError(f"synthetic scene: at most {MAX_BOXES} boxes, {MAX_HOLES} holes, "
+                         f"{MAX_LIGHTS} lights and {MAX_RUGS} rugs, got {len(boxes)}, "
+                         f"{len(holes)}, {len(lights)} and {len(rugs)}")
     f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
     box = dict(center=np.zeros((MAX_BOXES, 2)), half=np.full((MAX_BOXES, 2), 0.1),
                yaw=np.zeros(MAX_BOXES), z=np.tile([0.0, 0.1], (MAX_BOXES, 1)),
-               color=np.full((MAX_BOXES, 3), 0.5), valid=np.zeros(MAX_BOXES, bool))
+               color=np.full((MAX_BOXES, 3), 0.5), valid=np.zeros(MAX_BOXES, bool),
+               material=np.zeros(MAX_BOXES, np.int32), base=np.zeros(MAX_BOXES))
     for i, b in enumerate(boxes):
         box["center"][i], box["half"][i], box["z"][i] = b["center"], b["half"], b["z"]
         box["yaw"][i] = b.get("yaw", 0.0)
         box["color"][i] = b.get("color", (0.6, 0.3, 0.2))
+        box["material"][i] = b.get("material", PAINT)
+        box["base"][i] = b.get("base", 0.0)
         box["valid"][i] = True
+    light = dict(pos=np.tile([0.0, 0.0, 2.5], (MAX_LIGHTS, 1)), power=np.zeros(MAX_LIGHTS),
+                 valid=np.zeros(MAX_LIGHTS, bool))
+    for i, li in enumerate(lights):
+        light["pos"][i], light["power"][i], light["valid"][i] = li["pos"], li["power"], True
+    rug = dict(center=np.zeros((MAX_RUGS, 2)), half=np.full((MAX_RUGS, 2), 0.1),
+               yaw=np.zeros(MAX_RUGS), colors=np.full((MAX_RUGS, 2, 3), 0.5),
+               valid=np.zeros(MAX_RUGS, bool))
+    for i, r in enumerate(rugs):
+        rug["center"][i], rug["half"][i] = r["center"], r["half"]
+        rug["yaw"][i] = r.get("yaw", 0.0)
+        rug["colors"][i] = r.get("colors", ((0.5, 0.2, 0.2), (0.8, 0.7, 0.5)))
+        rug["valid"][i] = True
     hole = dict(center=np.zeros((MAX_HOLES, 2)), half=np.full((MAX_HOLES, 2), 0.1),
                 yaw=np.zeros(MAX_HOLES), depth=np.full(MAX_HOLES, 0.5),
                 valid=np.zeros(MAX_HOLES, bool))
@@ -124,12 +183,14 @@ def make_scene(boxes: Sequence[dict] = (), holes: Sequence[dict] = (), dropoff: 
                 floor_scale=0.4, floor_angle=0.0, floor_offset=(0.0, 0.0), floor_seed=1,
                 lower_tint=0.8, pit_color=(0.25, 0.22, 0.2), sky_color=(0.7, 0.8, 0.9),
                 light_dir=(0.3, 0.2, 0.93), ambient=0.5, gain=1.0, tint=(1.0, 1.0, 1.0),
-                noise_sigma=0.0, noise_seed=0, blur_shift=0.0, blur_yaw=0.0)
+                noise_sigma=0.0, noise_seed=0, blur_shift=0.0, blur_yaw=0.0,
+                base_color=(0.9, 0.9, 0.88), occlusion=0.0, floor_gloss=0.0,
+                ceiling_color=(0.9, 0.9, 0.9), vignette=0.0, blur_px=0.0, blur_angle=0.0)
     unknown = sorted(set(appearance) - set(look))
     if unknown:
         raise FsjaxError(f"synthetic scene: unknown appearance field(s) {', '.join(unknown)}")
     look.update(appearance)
-    light = f32(look["light_dir"])
+    sun = f32(look["light_dir"])
     return Scene(
         box_center=f32(box["center"]), box_half=f32(box["half"]), box_yaw=f32(box["yaw"]),
         box_z=f32(box["z"]), box_color=f32(box["color"]), box_valid=box["valid"],
@@ -139,12 +200,20 @@ def make_scene(boxes: Sequence[dict] = (), holes: Sequence[dict] = (), dropoff: 
         drop_normal=f32(normal / max(np.linalg.norm(normal), 1e-12)),
         drop_rise=f32(drop.get("rise", 0.5)), drop_run=f32(drop.get("run", 0.3)),
         drop_steps=np.asarray(steps, np.int32), drop_valid=np.asarray(dropoff is not None),
-        clearance=f32(clearance), floor_kind=np.asarray(look["floor_kind"], np.int32),
+        clearance=f32(clearance), ceiling_z=f32(1e3 if ceiling is None else ceiling),
+        ceiling_valid=np.asarray(ceiling is not None), box_material=box["material"],
+        box_base=f32(box["base"]), base_color=f32(look["base_color"]),
+        rug_center=f32(rug["center"]), rug_half=f32(rug["half"]), rug_yaw=f32(rug["yaw"]),
+        rug_colors=f32(rug["colors"]), rug_valid=rug["valid"], light_pos=f32(light["pos"]),
+        light_power=f32(light["power"]), light_valid=light["valid"],
+        occlusion=f32(look["occlusion"]), floor_gloss=f32(look["floor_gloss"]),
+        ceiling_color=f32(look["ceiling_color"]), vignette=f32(look["vignette"]),
+        blur_px=f32(look["blur_px"]), blur_angle=f32(look["blur_angle"]), floor_kind=np.asarray(look["floor_kind"], np.int32),
         floor_colors=f32(look["floor_colors"]), floor_scale=f32(look["floor_scale"]),
         floor_angle=f32(look["floor_angle"]), floor_offset=f32(look["floor_offset"]),
         floor_seed=np.asarray(look["floor_seed"], np.uint32), lower_tint=f32(look["lower_tint"]),
         pit_color=f32(look["pit_color"]), sky_color=f32(look["sky_color"]),
-        light_dir=light / np.linalg.norm(light), ambient=f32(look["ambient"]),
+        light_dir=sun / np.linalg.norm(sun), ambient=f32(look["ambient"]),
         gain=f32(look["gain"]), tint=f32(look["tint"]), noise_sigma=f32(look["noise_sigma"]),
         noise_seed=np.asarray(look["noise_seed"], np.uint32), blur_shift=f32(look["blur_shift"]),
         blur_yaw=f32(look["blur_yaw"]))
