@@ -162,3 +162,35 @@ def test_write_folder_round_trips_through_the_folder_spec(tmp_path):
     np.testing.assert_array_equal(folder.frames, rendered.frames)
     np.testing.assert_array_equal(folder.labels, rendered.labels)
     assert (root / "cameras.json").is_file()
+
+
+def test_frame_level_shading_passes_equal_the_per_pixel_forms():
+    """The floor material chosen once per scene (lax.switch) equals the per-pixel select of all
+    six, for every material; rugs drawn only when a scene has one and mirror rays only on glossy
+    floors (lax.cond) change nothing where they are skipped."""
+    from fsjax.data.synthetic import shading
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-3, 3, (64, 2)).astype(np.float32)
+    footprint = rng.uniform(1e-3, 0.05, 64).astype(np.float32)
+    for kind in range(len(shading._FLOOR_MATERIALS)):
+        scene = syn.make_scene(floor_kind=kind, floor_scale=0.3,
+                               rugs=[dict(center=(0.5, 0.5), half=(1.0, 0.8))])
+        scene = jax.tree.map(np.asarray, scene)
+        fast, on_rug = shading.floor_albedo(xy, footprint, scene, chunk=16)
+        every = [jax.vmap(lambda x, f, m=m: shading._material_pixel(m, x, f, scene))(xy, footprint)
+                 for m in shading._FLOOR_MATERIALS]
+        plain, plain_rug = jax.vmap(lambda x, f, c: shading._rug_pixel(x, f, c, scene))(
+            xy, footprint, np.stack(every)[kind])
+        np.testing.assert_allclose(np.asarray(fast), np.asarray(plain), atol=1e-5)
+        assert np.array_equal(np.asarray(on_rug), np.asarray(plain_rug)) and np.asarray(on_rug).any()
+    bare = syn.make_scene(floor_kind=0)
+    assert not np.asarray(shading.floor_albedo(xy, footprint, bare, chunk=16)[1]).any()
+    # A glossy floor mirrors the box; the same scene matte is exactly the unreflected shading.
+    box = dict(center=(2.0, 0.0), half=(0.3, 0.3), z=(0.0, 1.0), color=(0.9, 0.1, 0.1))
+    glossy = render_one(syn.make_scene([box], floor_gloss=0.8, ambient=0.6))
+    matte = render_one(syn.make_scene([box], floor_gloss=0.0, ambient=0.6))
+    floor = glossy.surface == syn.FLOOR
+    assert np.array_equal(glossy.free, matte.free)
+    difference = np.abs(glossy.rgb.astype(int) - matte.rgb.astype(int)).sum(-1)
+    assert (difference[floor] > 0).mean() > 0.5 and (difference[~floor] == 0).all()
