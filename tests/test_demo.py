@@ -9,13 +9,14 @@ from conftest import require_module
 from fsjax import pointcloud
 from fsjax.cli import main
 
-# Quality floors of `fsjax demo --quick` on its 8 held-out synthetic scenes, between what it
-# measures (mIoU 0.745, freespace IoU 0.792; README) and what a network that learned nothing
-# scores there (measured with the demo's learning rate set to 1e-9: 0.690 / 0.763; the crop
+# Quality floors of `fsjax demo --quick` on its 8 held-out synthetic room scenes, between what it
+# measures (mIoU 0.827, freespace IoU 0.844; README) and what a network that learned nothing
+# scores there (measured with the demo's learning rate set to 1e-9: 0.718 / 0.770; the crop
 # rule's non-free top is right whatever the network says, and the floor is mostly free): a
-# demo that stops learning fails here, and its point clouds are empty (checked below).
-MIOU_FLOOR = 0.72
-IOU_FREE_FLOOR = 0.775
+# demo that stops learning fails here (the paper's BCE loss, 0.710 / 0.727, fails too), and
+# its point clouds are empty (checked below).
+MIOU_FLOOR = 0.77
+IOU_FREE_FLOOR = 0.80
 
 
 def test_demo_quick_writes_every_output(tmp_path, capsys, monkeypatch, assets_dir):
