@@ -20,13 +20,14 @@ rendering jits and vmaps):
   ``hole_depth`` deep (bottom and four inner walls);
 * up to ``MAX_BOXES`` yaw-rotated *boxes* spanning ``box_z = (bottom, top)``: obstacles standing
   on the floor (bottom 0), walls (long, thin, tall; bottom below 0 so they also stand over a
-  drop), and *overhangs* (bottom above the floor: table tops, shelves).
+  drop), and *overhangs* (bottom above the floor: table tops, shelves);
+* an optional *ceiling*, the plane z = ``ceiling_z``, with up to ``MAX_LIGHTS`` point lights.
 
 **Labels.** A pixel is free when its first hit is the upper floor at z = 0 and that floor point
 is *drivable*: not beyond the drop-off, not in a hole, and not under the footprint of a box whose
 bottom is lower than the robot's height (``Scene.clearance``: the camera height + 0.1 m for
 sampled scenes). So the floor visible under a low overhang is not free (the robot cannot pass),
-the floor under a high overhang is. Everything else (boxes, walls, lower floor, pits, sky) is 0.
+the floor under a high overhang is. Everything else (boxes, walls, lower floor, pits, ceiling, sky) is 0.
 
 **Depth** is the optical-frame z of the first hit (the depth-image convention), metres; 0 where
 the ray hits nothing.
@@ -78,16 +79,18 @@ from fsjax.data.synthetic.dataset import DEFAULT_SIZES, load_synthetic, split_se
 from fsjax.data.synthetic.raycast import drivable, dropoff_penetration
 from fsjax.data.synthetic.rendering import RenderedFrame, cameras, render, render_batch
 from fsjax.data.synthetic.sampling import sample_camera, sample_scene
-from fsjax.data.synthetic.scene import (BOX, EDGE_COUNT, EDGE_SAMPLES, EDGE_SPACING_M, FLOOR,
-                                        FLOOR_CARPET, FLOOR_TILES, FLOOR_WOOD, FREE_SIDE_M,
+from fsjax.data.synthetic.scene import (BOX, CEILING, EDGE_COUNT, EDGE_SAMPLES, EDGE_SPACING_M,
+                                        FLOOR, FLOOR_CARPET, FLOOR_CONCRETE, FLOOR_MARBLE,
+                                        FLOOR_TILES, FLOOR_VINYL, FLOOR_WOOD, FREE_SIDE_M,
                                         LEDGE_LENGTH_M, LOWER_FLOOR, MAX_BOXES, MAX_HOLES,
-                                        MAX_RANGE_M, MAX_STEPS, PIT_BOTTOM, PIT_WALL, SKY, Scene,
-                                        make_scene, stack)
+                                        MAX_LIGHTS, MAX_RANGE_M, MAX_RUGS, MAX_STEPS, PIT_BOTTOM,
+                                        PIT_WALL, SKY, Scene, make_scene, stack)
 
-__all__ = ["BOX", "Boundary", "DEFAULT_SIZES", "EDGE_COUNT", "EDGE_SAMPLES", "EDGE_SPACING_M",
-           "FLOOR", "FLOOR_CARPET", "FLOOR_TILES", "FLOOR_WOOD", "FREE_SIDE_M", "LEDGE_LENGTH_M",
-           "LOWER_FLOOR", "MAX_BOXES", "MAX_HOLES", "MAX_RANGE_M", "MAX_STEPS", "PIT_BOTTOM",
-           "PIT_WALL", "RenderedFrame", "SKY", "Scene", "cameras", "drivable",
-           "dropoff_penetration", "load_synthetic", "make_scene", "render", "render_batch",
-           "sample_camera", "sample_scene", "scene_boundary", "split_seed", "stack",
-           "write_folder"]
+__all__ = ["BOX", "Boundary", "CEILING", "DEFAULT_SIZES", "EDGE_COUNT", "EDGE_SAMPLES",
+           "EDGE_SPACING_M", "FLOOR", "FLOOR_CARPET", "FLOOR_CONCRETE", "FLOOR_MARBLE",
+           "FLOOR_TILES", "FLOOR_VINYL", "FLOOR_WOOD", "FREE_SIDE_M", "LEDGE_LENGTH_M",
+           "LOWER_FLOOR", "MAX_BOXES", "MAX_HOLES", "MAX_LIGHTS", "MAX_RANGE_M", "MAX_RUGS",
+           "MAX_STEPS", "PIT_BOTTOM", "PIT_WALL", "RenderedFrame", "SKY", "Scene", "cameras",
+           "drivable", "dropoff_penetration", "load_synthetic", "make_scene", "render",
+           "render_batch", "sample_camera", "sample_scene", "scene_boundary", "split_seed",
+           "stack", "write_folder"]
