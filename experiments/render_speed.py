@@ -75,8 +75,8 @@ def main() -> None:
     for name, r in results.items():
         times = np.concatenate(r["times"])
         summary[name] = {"frames_per_s": args.batch / float(np.median(times)),
-                         "seconds_per_batch": [round(t, 2) for t in times],
-                         "compile_s": [round(t, 1) for t in r["compile_s"]]}
+                         "seconds_per_batch": [round(float(t), 2) for t in times],
+                         "compile_s": [round(float(t), 1) for t in r["compile_s"]]}
     ratio = summary["after"]["frames_per_s"] / summary["before"]["frames_per_s"]
     if args.json:
         print(json.dumps({"width": args.width, "height": args.height, "batch": args.batch,

@@ -397,7 +397,8 @@ def sample_scene(seed, width: int = 480, height: int = 360, motion_blur: bool = 
         noise_sigma=rng.uniform(1.0, 7.0), noise_seed=int(seeds[1]),
         base_color=_jitter(rng, [0.92, 0.92, 0.9]) if rng.random() < 0.6 else _object_colour(rng, WOOD),
         occlusion=rng.uniform(0.4, 0.9), ceiling_color=_jitter(rng, [0.92, 0.92, 0.9], 0.02),
-        vignette=rng.uniform(0.0, 0.5), tone=rng.uniform(0.55, 1.0), blur_px=rng.uniform(1.0, 8.0) * width / 480 if blur else 0.0,
+        vignette=rng.uniform(0.0, 0.5), tone=rng.uniform(0.55, 1.0),
+        blur_px=rng.uniform(1.0, 8.0) * width / 480 if blur else 0.0,
         blur_angle=rng.uniform(-0.4, 0.4) if rng.random() < 0.7 else rng.uniform(0, math.pi),
         blur_shift=rng.uniform(0.0, 0.05) if motion_blur else 0.0,
         blur_yaw=math.radians(rng.uniform(-1.0, 1.0)) if motion_blur else 0.0)
