@@ -1,5 +1,6 @@
-"""Appearance: procedural materials, lights, contact shadows and floor reflections of one
-pixel's first hit. All of it is texture and light: nothing here changes a label.
+"""Appearance: procedural materials, lights, contact shadows and floor reflections of every
+pixel's first hit (:func:`shade`, frame-level passes). All of it is texture and light: nothing
+here changes a label.
 
 * Floors (``Scene.floor_kind``): tiles with grout, wood planks with grain and staggered ends,
   carpet, concrete, vinyl with flecks, marble with veins; rugs (free) drawn over them.
@@ -23,10 +24,10 @@ from fsjax.data.synthetic.scene import (BOX, CEILING, FLOOR, LOWER_FLOOR, PIT_BO
 
 _PANEL_HALF_M = 0.3        # ceiling light panels: squares this half size around each light
 _PANEL_GLOW = 2.2          # their radiance (1 = white paper in full light)
-_REFLECTION_FADE_M = 2.5
-REFLECTED_BOXES = 8
+_REFLECTION_FADE_M = 2.5  # a reflected ray's colour fades over this distance (rough gloss)
+REFLECTED_BOXES = 8       # mirror rays test only the first boxes: walls, doors, windows
 _BOX_FIELDS = ("box_center", "box_half", "box_yaw", "box_z", "box_color", "box_valid",
-               "box_material", "box_base")   # a reflected ray's colour fades over this distance (rough gloss)
+               "box_material", "box_base")
 
 
 def _hash(ix, iy, seed):
