@@ -65,7 +65,7 @@ def _sub_frame(scene: Scene, cam: geometry.Camera, width: int, height: int, offs
 def _camera_effects(rgb, scene: Scene):
     """``(H, W, 3)`` scene radiance -> the camera's picture (before noise), in [0, 1]: motion
     blur along a line of ``scene.blur_px`` pixels, exposure and white balance, vignetting, a
-    tone curve, a soft highlight roll-off. Labels stay those of the sharp frame."""
+    soft highlight roll-off. Labels stay those of the sharp frame."""
     height, width, _ = rgb.shape
     step = 0.25 * scene.blur_px * jnp.array([jnp.sin(scene.blur_angle), jnp.cos(scene.blur_angle)])
     rows, cols = jnp.arange(height), jnp.arange(width)
@@ -79,7 +79,6 @@ def _camera_effects(rgb, scene: Scene):
                         indexing="ij")
     falloff = 1.0 - scene.vignette * (u * u + v * v) / 2.0
     rgb = rgb * scene.gain * scene.tint * falloff[..., None]
-    rgb = jnp.maximum(rgb, 0.0) ** scene.tone   # the camera's tone curve lifts the mid-tones
     return jnp.where(rgb < 0.8, rgb, 0.8 + 0.2 * jnp.tanh((rgb - 0.8) / 0.2))
 
 

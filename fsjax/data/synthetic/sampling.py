@@ -26,12 +26,12 @@ WALL_HALF_M = 0.05   # walls are boxes 10 cm thick
 
 
 def sample_camera(rng: np.random.Generator, width: int, height: int) -> CameraConfig:
-    """A random camera: a robot's (height 0.2-1.0 m, p 0.5) or hand-held (1.0-1.6 m), pitch
+    """A random camera: a robot's (height 0.2-1.0 m, p 0.6) or hand-held (1.0-1.6 m), pitch
     0-35 deg down, roll +-3 deg, horizontal field of view 50-90 deg, centred principal point,
     no distortion, range MAX_RANGE_M."""
     hfov = math.radians(rng.uniform(50.0, 90.0))
     focal = (width / 2) / math.tan(hfov / 2)
-    robot = rng.random() < 0.5
+    robot = rng.random() < 0.6
     height_m = rng.uniform(0.2, 1.0) if robot else rng.uniform(1.0, 1.6)
     return CameraConfig(width=width, height=height, fx=focal, fy=focal, cx=(width - 1) / 2,
                         cy=(height - 1) / 2, height_m=float(height_m),
@@ -211,9 +211,8 @@ def sample_scene(seed, width: int = 480, height: int = 360, motion_blur: bool = 
 
     Contents (module docstring), each drawn at random: a room (p 0.5), corridor (0.35) or hall;
     a ledge (p 0.35) or downward stairs (p 0.25) 1-4 m ahead, 0-2 holes, furniture and clutter
-    up to MAX_BOXES boxes (2-12 pieces of furniture or clutter). Objects do not overlap each other,
-    the holes or the drop, stay inside the walls and keep 0.8 m from the robot (furniture and
-    clutter 0.3 m); rugs (free) may lie under furniture.
+    up to MAX_BOXES boxes. Objects do not overlap each other, the holes or the drop, stay
+    inside the walls and keep 0.8 m from the robot; rugs (free) may lie under furniture.
     ``motion_blur`` adds the sub-frame blur of a moving camera (:func:`render`'s
     ``sub_frames``); image-space blur is drawn either way.
     """
@@ -290,12 +289,12 @@ def sample_scene(seed, width: int = 480, height: int = 360, motion_blur: bool = 
                 and inside_room(*rect, margin)
                 and not any(rects_overlap(rect, other, 0.1) for other in rects[4:]))
 
-    def place(half, min_dist, max_dist, tries=20, near=0.8):
+    def place(half, min_dist, max_dist, tries=20):
         for _ in range(tries):
             angle, dist = rng.uniform(-0.9, 0.9), rng.uniform(min_dist, max_dist)
             center = dist * np.array([math.cos(angle), math.sin(angle)])
             rect = (center, np.asarray(half), rng.uniform(0, math.pi))
-            if fits(rect, near=near):
+            if fits(rect):
                 rects.append(rect)
                 return rect
         return None
@@ -351,11 +350,10 @@ def sample_scene(seed, width: int = 480, height: int = 360, motion_blur: bool = 
                   _object_colour(rng, material))], rect)
     makers = [_table, _chair, _person, _sofa, _clutter, _cable, _overhang]
     weights = np.array([0.17, 0.15, 0.12, 0.08, 0.22, 0.13, 0.13])
-    for _ in range(int(rng.integers(2, 13))):
+    for _ in range(int(rng.integers(1, 9))):
         maker = makers[int(rng.choice(len(makers), p=weights / weights.sum()))]
         half, parts = maker(rng, clearance) if maker is _overhang else maker(rng)
-        # as close as 0.3 m: real frames show obstacles at their very bottom, just ahead
-        add(parts, place(half, 0.5, 6.0, near=0.3))
+        add(parts, place(half, 0.8, 6.0))
 
     rugs = []
     for _ in range(int(rng.integers(0, MAX_RUGS + 1)) if rng.random() < 0.4 else 0):
@@ -397,8 +395,7 @@ def sample_scene(seed, width: int = 480, height: int = 360, motion_blur: bool = 
         noise_sigma=rng.uniform(1.0, 7.0), noise_seed=int(seeds[1]),
         base_color=_jitter(rng, [0.92, 0.92, 0.9]) if rng.random() < 0.6 else _object_colour(rng, WOOD),
         occlusion=rng.uniform(0.4, 0.9), ceiling_color=_jitter(rng, [0.92, 0.92, 0.9], 0.02),
-        vignette=rng.uniform(0.0, 0.5), tone=rng.uniform(0.55, 1.0),
-        blur_px=rng.uniform(1.0, 8.0) * width / 480 if blur else 0.0,
+        vignette=rng.uniform(0.0, 0.5), blur_px=rng.uniform(1.0, 8.0) * width / 480 if blur else 0.0,
         blur_angle=rng.uniform(-0.4, 0.4) if rng.random() < 0.7 else rng.uniform(0, math.pi),
         blur_shift=rng.uniform(0.0, 0.05) if motion_blur else 0.0,
         blur_yaw=math.radians(rng.uniform(-1.0, 1.0)) if motion_blur else 0.0)

@@ -52,8 +52,7 @@ class Scene(NamedTuple):
     contact shadows (under and around boxes, where walls meet the floor); ``floor_gloss ()``
     mirror reflection of boxes, ceiling and lights in the floor (0: matte);
     ``ceiling_color (3,)``; ``vignette ()`` corner darkening; ``blur_px ()`` image-space motion
-    blur length in pixels, ``blur_angle ()`` its direction; ``tone ()`` the camera's tone-curve
-    exponent (picture = exposed radiance ** tone; 1: linear, below 1 lifts the mid-tones);
+    blur length in pixels, ``blur_angle ()`` its direction;
     ``floor_kind () int32`` (FLOOR_TILES ... FLOOR_MARBLE), ``floor_colors (3, 3)``,
     ``floor_scale ()`` metres, ``floor_angle ()``, ``floor_offset (2,)``, ``floor_seed () uint32``,
     ``lower_tint ()``, ``pit_color (3,)``, ``sky_color (3,)``, ``light_dir (3,)`` unit towards the
@@ -99,7 +98,6 @@ class Scene(NamedTuple):
     vignette: np.ndarray
     blur_px: np.ndarray
     blur_angle: np.ndarray
-    tone: np.ndarray
     floor_kind: np.ndarray
     floor_colors: np.ndarray
     floor_scale: np.ndarray
@@ -187,7 +185,7 @@ def make_scene(boxes: Sequence[dict] = (), holes: Sequence[dict] = (), dropoff: 
                 light_dir=(0.3, 0.2, 0.93), ambient=0.5, gain=1.0, tint=(1.0, 1.0, 1.0),
                 noise_sigma=0.0, noise_seed=0, blur_shift=0.0, blur_yaw=0.0,
                 base_color=(0.9, 0.9, 0.88), occlusion=0.0, floor_gloss=0.0,
-                ceiling_color=(0.9, 0.9, 0.9), vignette=0.0, blur_px=0.0, blur_angle=0.0, tone=1.0)
+                ceiling_color=(0.9, 0.9, 0.9), vignette=0.0, blur_px=0.0, blur_angle=0.0)
     unknown = sorted(set(appearance) - set(look))
     if unknown:
         raise FsjaxError(f"synthetic scene: unknown appearance field(s) {', '.join(unknown)}")
@@ -210,8 +208,7 @@ def make_scene(boxes: Sequence[dict] = (), holes: Sequence[dict] = (), dropoff: 
         light_power=f32(light["power"]), light_valid=light["valid"],
         occlusion=f32(look["occlusion"]), floor_gloss=f32(look["floor_gloss"]),
         ceiling_color=f32(look["ceiling_color"]), vignette=f32(look["vignette"]),
-        blur_px=f32(look["blur_px"]), blur_angle=f32(look["blur_angle"]), tone=f32(look["tone"]),
-        floor_kind=np.asarray(look["floor_kind"], np.int32),
+        blur_px=f32(look["blur_px"]), blur_angle=f32(look["blur_angle"]), floor_kind=np.asarray(look["floor_kind"], np.int32),
         floor_colors=f32(look["floor_colors"]), floor_scale=f32(look["floor_scale"]),
         floor_angle=f32(look["floor_angle"]), floor_offset=f32(look["floor_offset"]),
         floor_seed=np.asarray(look["floor_seed"], np.uint32), lower_tint=f32(look["lower_tint"]),
