@@ -23,7 +23,10 @@ def test_quick_run_prints_a_table_with_sane_numbers(script, capsys):
     out = capsys.readouterr().out
     lines = [line for line in out.splitlines() if line.startswith("| true")]
     assert len(lines) == 3 and {line.split("|")[2].strip() for line in lines} == set(script.METHODS)
-    rows = script.run(2, 0, 160, 120, ("polar",), (16,))
+    # Four scenes: in the room scenes a polar ray often meets a wall or furniture face above its
+    # foot (projected metres behind it), so two scenes' median is one frame's luck (measured:
+    # 51 cm over 2 scenes, 7.4 cm over 4; vertical 38.6 / 3.0 cm).
+    rows = script.run(4, 0, 160, 120, ("polar",), (16,))
     (row,) = rows
     assert 0 < row["coverage"] <= 1 and row["points"] > 0
     # With true masks, border points land near the true boundary: the median error is a few
