@@ -36,6 +36,7 @@ BEGIN, END = "<!-- border_methods:begin -->", "<!-- border_methods:end -->"
 QUICK = dict(scenes=4, width=160, height=120, points=(16, 32))
 FULL = dict(scenes=100, width=480, height=360, points=(16, 32, 64, 128))
 METHODS = ("vertical", "polar", "contour")
+EXPLAIN_SCENES, EXPLAIN_POINTS = 16, 64  # the --results run's breakdown of the large errors
 
 
 def run(scenes: int, seed: int, width: int, height: int, methods, points, checkpoint=None,
@@ -50,6 +51,74 @@ def run(scenes: int, seed: int, width: int, height: int, methods, points, checkp
     if progress:
         batches = progress(batches, -(-scenes // max(1, min(batch, scenes))))
     return navmetrics.evaluate_border_methods(batches, methods, points, sources)
+
+
+def explain(scenes: int, seed: int, width: int, height: int, methods, n: int = 64,
+            batch: int = 8, far_cm: float = 30.0) -> list[dict]:
+    """Where the true masks' large errors and false free points come from, per method: how many
+    of the points more than ``far_cm`` off (and of the false free ones) lie in the frame's bottom
+    row -- there the true boundary is in the blind zone below the frame -- and what the far
+    points' pixels show (a synthetic surface, or "free" for the contour method's free pixels)."""
+    import jax
+    import jax.numpy as jnp
+
+    from fsjax import border, geometry, navmetrics
+    from fsjax.data import synthetic
+
+    project = jax.vmap(lambda p, ok, cam: geometry.pixels_to_ground(p, cam, ok, distorted=False))
+    names = {getattr(synthetic, k): k.lower() for k in
+             ("SKY", "FLOOR", "LOWER_FLOOR", "BOX", "PIT_BOTTOM", "PIT_WALL", "CEILING")}
+    counts = {m: {"points": 0, "far": 0, "far_bottom": 0, "false_free": 0, "false_free_bottom": 0,
+                  "far_shows": {}} for m in methods}
+    for frames, configs, scenes_batch in navmetrics.scene_batches(scenes, seed, width, height, batch):
+        cams = synthetic.cameras(configs)
+        truth = navmetrics.compact_boundary(*jax.device_get(tuple(frames.boundary)))
+        free, surface = np.asarray(frames.free), np.asarray(frames.surface)
+        for method in methods:
+            found = border.border_points(jnp.asarray(frames.free), method, n)
+            projected, ok = project(found.uv, found.valid & found.hit, cams)
+            error = np.asarray(jax.vmap(navmetrics.distances_to_boundary)(projected, ok, *truth))
+            beyond = np.asarray(navmetrics.beyond_dropoff(
+                jax.vmap(synthetic.dropoff_penetration)(projected[..., :2], scenes_batch), ok))
+            u, v = np.moveaxis(np.asarray(found.uv).round().astype(int), -1, 0)
+            u, v = np.clip(u, 0, width - 1), np.clip(v, 0, height - 1)
+            ok, bottom = np.asarray(ok), v == height - 1
+            far = ok & np.isfinite(error) & (error > far_cm / 100)
+            c = counts[method]
+            c["points"] += int(ok.sum())
+            c["far"] += int(far.sum())
+            c["far_bottom"] += int((far & bottom).sum())
+            c["false_free"] += int(beyond.sum())
+            c["false_free_bottom"] += int((beyond & bottom).sum())
+            for b, i in zip(*np.nonzero(far)):
+                shows = ("free" if free[b, v[b, i], u[b, i]]
+                         else names.get(int(surface[b, v[b, i], u[b, i]]), "other"))
+                c["far_shows"][shows] = c["far_shows"].get(shows, 0) + 1
+    return [dict(method=m, **c) for m, c in counts.items()]
+
+
+def explanation(rows: list[dict], scenes: int, n: int, far_cm: float = 30.0) -> str:
+    """The :func:`explain` counts as a paragraph of RESULTS.md."""
+    parts = []
+    for r in rows:
+        shows = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in
+                          sorted(r["far_shows"].items(), key=lambda kv: -kv[1]))
+        parts.append(f"{r['method']}: {r['far']} of {r['points']} points more than {far_cm:.0f} cm "
+                     f"off, {r['far_bottom']} of them in the bottom row (their pixels show: "
+                     f"{shows or 'none'}); {r['false_free']} false free, {r['false_free_bottom']} "
+                     "of them in the bottom row")
+    return (f"Where the large errors and the true masks' false free points come from (`explain`, "
+            f"true masks, the first {scenes} of these scenes, {n} points): " + "; ".join(parts)
+            + ". A border point in the frame's bottom row means the camera stands so close to "
+            "furniture or a drop-off that its first row already sees a face above the ground or the "
+            "floor past the edge: the true boundary lies in the blind zone below the frame, and the "
+            "ground-plane projection puts the point behind the furniture or past the edge. No "
+            "border method can place a boundary it cannot see; on a robot the costmap keeps the "
+            "boundary seen in earlier frames. Away from the bottom row, vertical and polar points "
+            "far off are faces above the ground (a table top's edge, a ray meeting a silhouette "
+            "above its foot); the contour method's are free pixels at occlusion edges (floor seen "
+            "beside or behind an obstacle), which bound the visible free region but not the "
+            "drivable one. Contour points are free pixels, so they never land past a drop-off.")
 
 
 def _number(value: float, digits: int = 1) -> str:
@@ -144,7 +213,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 # --------------------------------------------------------------------------- RESULTS.md
 
-def section(rows: list[dict], command: str, settings: str, seconds: float) -> str:
+def section(rows: list[dict], command: str, settings: str, seconds: float, why: str = "") -> str:
     return "\n".join([
         BEGIN,
         "## Navigation accuracy of the border methods (synthetic scenes, exact boundaries)",
@@ -163,15 +232,7 @@ def section(rows: list[dict], command: str, settings: str, seconds: float) -> st
         "floor over the drop. Scenes: the test split of `synthetic:?seed=S` "
         "(fsjax/data/synthetic/); masks at full frame resolution.",
         "",
-        "Where the large errors come from (checked on 16 of these scenes, 64 points): the "
-        "vertical and polar points more than 30 cm off are all pixels on an obstacle's face above "
-        "the ground -- a polar ray meets a box's side silhouette above its foot, and the "
-        "ground-plane assumption projects that pixel far behind the box; the contour method's are "
-        "all floor pixels at occlusion edges (floor seen beside or behind an obstacle), which "
-        "bound the visible free region but not the drivable one. Contour points are free pixels, "
-        "so they never land past a drop-off; vertical and polar points are the first non-free "
-        "pixel, which past a ledge sees the lower floor and projects up to a pixel footprint "
-        "beyond the edge (more than 5 cm when the ledge is far or the camera low).",
+        why,
         END])
 
 
@@ -210,7 +271,10 @@ def main(argv=None) -> int:
         settings = (f"{scenes} scenes, {width}x{height}, seed {args.seed}, about {length:.0f} m of "
                     f"visible true boundary, masks: true"
                     + (f" and model `{args.checkpoint}`" if args.checkpoint else ""))
-        write_results(section(rows, command.strip(), settings, seconds))
+        why = explanation(explain(min(scenes, EXPLAIN_SCENES), args.seed, width, height, methods,
+                                  EXPLAIN_POINTS, batch=args.batch), min(scenes, EXPLAIN_SCENES),
+                          EXPLAIN_POINTS)
+        write_results(section(rows, command.strip(), settings, seconds, why))
         plot(rows, FIGURE)
         print(f"wrote {RESULTS} and {FIGURE}", file=sys.stderr)
     return 0

@@ -74,19 +74,23 @@ def main(argv=None) -> int:
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--threads", type=int, default=None, help="runtime threads (default all cores)")
     parser.add_argument("--no-latency", action="store_true")
+    parser.add_argument("--no-accuracy", action="store_true", help="latency and fps only")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     args.calibration_spec = args.data  # int8 calibrates on the train split of the same dataset
     config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
-    dataset = load_dataset(args.data, args.split)
-    metrics = accuracy(args, config, variables, meta, dataset.frames, dataset.labels)
+    metrics = {}
+    if not args.no_accuracy:
+        dataset = load_dataset(args.data, args.split)
+        metrics = accuracy(args, config, variables, meta, dataset.frames, dataset.labels)
     times = {} if args.no_latency else latency(args, config, variables)
-    base = metrics[("jax", "float32")]["iou_free"]
+    base = metrics.get(("jax", "float32"), {}).get("iou_free")
     rows = []
     for pair in PAIRS:
-        m = metrics[pair]
-        rows.append({"runtime": pair[0], "precision": pair[1], "iou_free": m["iou_free"], "miou": m["miou"],
-                     "iou_free_drop": base - m["iou_free"],
+        m = metrics.get(pair, {})
+        rows.append({"runtime": pair[0], "precision": pair[1], "iou_free": m.get("iou_free"),
+                     "miou": m.get("miou"),
+                     "iou_free_drop": None if base is None else base - m["iou_free"],
                      **{f"ms_{s}": times.get((*pair, s)) for s in args.sizes},
                      "pipeline_fps": times.get((*pair, "fps"))})
     if args.json:
@@ -100,8 +104,8 @@ def main(argv=None) -> int:
           + " | ".join(f"ms @ {s}" for s in args.sizes) + " | pipeline fps 480x640 |")
     print("|---|---|---|---|---|" + "---|" * len(args.sizes) + "---|")
     for r in rows:
-        print(f"| {r['runtime']} | {r['precision']} | {r['iou_free']:.4f} | {r['iou_free_drop']:+.4f} | "
-              f"{r['miou']:.4f} | " + " | ".join(cell(r[f'ms_{s}'], '.1f') for s in args.sizes)
+        print(f"| {r['runtime']} | {r['precision']} | {cell(r['iou_free'], '.4f')} | "
+              f"{cell(r['iou_free_drop'], '+.4f')} | {cell(r['miou'], '.4f')} | " + " | ".join(cell(r[f'ms_{s}'], '.1f') for s in args.sizes)
               + f" | {cell(r['pipeline_fps'], '.1f')} |")
     return 0
 

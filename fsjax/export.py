@@ -27,7 +27,9 @@ TensorRT rewrite.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import sys
 from pathlib import Path
 from typing import Any, Callable
 
@@ -128,23 +130,36 @@ def calibration_frames(spec: str, count: int = CALIBRATION_FRAMES, split: str = 
     return np.asarray(frames)[np.unique(picks)]
 
 
-def quantize_onnx(float_model: bytes, config: ModelConfig, frames) -> bytes:
+# ONNX Runtime's Entropy calibrator is left out: quantize_static (1.32) runs it with 128 bins
+# and 128 quantized bins, so its KL search has one candidate, the MinMax range (measured: the
+# same scales as minmax).
+CALIBRATION_METHODS = ("minmax", "percentile")
+
+
+def quantize_onnx(float_model: bytes, config: ModelConfig, frames, method: str = "minmax") -> bytes:
     """Calibrated int8 ONNX (QDQ) of a float32 :func:`export_onnx` model (bytes).
 
     The quantizer is ONNX Runtime's static quantization (``quantize_static``): int8 weights
     per output channel, uint8 activations with ranges from ``frames`` (uint8 ``(N, H, W, 3)``,
-    preprocessed by fsjax as in inference). Why this one rather than NNCF: it writes plain
-    QuantizeLinear/DequantizeLinear pairs that *both* runtimes run as int8 (OpenVINO fuses
-    them into its int8 kernels as fast as NNCF's own output, measured); NNCF 3.4's ONNX
-    output fails ONNX Runtime 1.32's QDQ fusion ("output_dtype INT8 does not match
-    y_zero_point type UINT8"), so one artifact could not serve both.
+    preprocessed by fsjax as in inference), chosen by ``method``: ``minmax`` (the observed
+    range) or ``percentile`` (the 0.0005th and 99.9995th percentiles: outliers clipped).
+    Why this quantizer rather than NNCF: it writes plain QuantizeLinear/DequantizeLinear pairs
+    that *both* runtimes run as int8 (OpenVINO fuses them into its int8 kernels as fast as
+    NNCF's own output, measured); NNCF 3.4's ONNX output fails ONNX Runtime 1.32's QDQ fusion
+    ("output_dtype INT8 does not match y_zero_point type UINT8"), so one artifact could not
+    serve both.
     """
     import tempfile
 
-    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
-                                          quantize_static)
+    from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod, QuantFormat,
+                                          QuantType, quantize_static)
 
     from fsjax import preprocess
+
+    methods = dict(zip(CALIBRATION_METHODS, (CalibrationMethod.MinMax, CalibrationMethod.Percentile)))
+    if method not in methods:
+        raise FsjaxError(f"calibration method: must be one of {', '.join(CALIBRATION_METHODS)}, "
+                         f"got {method!r}")
 
     feeds = []
     for frame in np.asarray(frames, np.uint8):
@@ -164,9 +179,13 @@ def quantize_onnx(float_model: bytes, config: ModelConfig, frames) -> bytes:
     with tempfile.TemporaryDirectory() as folder:
         source, target = Path(folder) / "float.onnx", Path(folder) / "int8.onnx"
         source.write_bytes(float_model)
-        quantize_static(str(source), str(target), Frames(), quant_format=QuantFormat.QDQ,
-                        per_channel=True, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8)
+        with contextlib.redirect_stdout(sys.stderr):  # the percentile calibrator prints
+            quantize_static(str(source), str(target), Frames(), quant_format=QuantFormat.QDQ,
+                            per_channel=True, activation_type=QuantType.QUInt8,
+                            weight_type=QuantType.QInt8, calibrate_method=methods[method],
+                            # percentile: an asymmetric range (its default symmetric one spends
+                            # half the uint8 codes on negative values a ReLU never makes)
+                            extra_options={"CalibTensorRangeSymmetric": False})
         return target.read_bytes()
 
 

@@ -34,6 +34,20 @@ def test_quick_run_prints_a_table_with_sane_numbers(script, capsys):
     assert math.isfinite(row["error_median_cm"]) and row["error_median_cm"] < 20
 
 
+def test_explain_counts_where_the_far_points_are(script):
+    rows = script.explain(3, 0, 160, 120, script.METHODS, n=16)
+    assert [r["method"] for r in rows] == list(script.METHODS)
+    for r in rows:
+        assert 0 <= r["far_bottom"] <= r["far"] <= r["points"] and r["points"] > 0
+        assert 0 <= r["false_free_bottom"] <= r["false_free"] <= r["points"]
+        assert sum(r["far_shows"].values()) == r["far"]
+    contour = rows[-1]
+    # true masks: contour points are free pixels on the upper floor, never past a drop-off
+    assert contour["false_free"] == 0 and set(contour["far_shows"]) <= {"free"}
+    text = script.explanation(rows, 3, 16)
+    assert f"contour: {contour['far']} of {contour['points']} points" in text
+
+
 def test_results_section_and_plot(script, tmp_path):
     rows = [{"masks": masks, "method": method, "points_per_frame": n, "coverage": 0.1 * i,
              "error_median_cm": 2.0 + i, "error_p95_cm": 9.0, "false_free": 0.01,

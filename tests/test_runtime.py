@@ -94,6 +94,32 @@ def test_runtime_freespace_maps_equal_jax_on_camvid(name, precision, minimum, ch
     assert agreement >= minimum
 
 
+def test_each_calibration_method_makes_its_own_int8_graph(checkpoint_dir, camvid_subset, val):
+    require_module("jax2onnx")
+    require_module("onnxruntime")
+    import onnx
+    from onnx import numpy_helper
+
+    config, variables, meta = checkpoint.load_for_inference(checkpoint_dir)
+    float_path = runtime.cached_export(checkpoint_dir, config, variables, meta["step"], "float32")
+    frames = export.calibration_frames(f"camvid:{camvid_subset}", 4)
+    reference = _maps(runtime.jax_predictor(config), variables, val.frames)
+    scales = {}
+    for method in export.CALIBRATION_METHODS:
+        graph = export.quantize_onnx(float_path.read_bytes(), config, frames, method)
+        got = _maps(runtime.onnx_predictor(graph, config, "onnxruntime", "int8"), variables, val.frames)
+        agreement = float((got == reference).mean())
+        print(f"\nint8 {method}: agrees with jax float32 on {100 * agreement:.3f} % of pixels")
+        assert agreement >= 0.9
+        proto = onnx.load_from_string(graph)
+        scales[method] = np.concatenate([numpy_helper.to_array(t).ravel() for t in proto.graph.initializer
+                                         if t.name.endswith("_scale")])
+    # the methods choose different activation ranges (the method reaches the quantizer)
+    assert not np.array_equal(scales["minmax"], scales["percentile"])
+    with pytest.raises(FsjaxError, match="calibration method"):
+        export.quantize_onnx(float_path.read_bytes(), config, frames, "entropy")
+
+
 def test_export_is_cached_by_step_size_and_precision(checkpoint_dir):
     require_module("jax2onnx")
     require_module("onnxruntime")
@@ -180,3 +206,27 @@ def test_a_missing_runtime_package_exits_2_with_the_install_line(monkeypatch, ch
     code = main(["eval", "--checkpoint", str(checkpoint_dir), "--data", f"camvid:{camvid_subset}",
                  "--runtime", "openvino"])
     assert code == 2 and "pip install -e '.[deploy]'" in capsys.readouterr().err
+
+
+def test_int8_calibration_script_scores_each_method(checkpoint_dir, camvid_subset, tmp_path, capsys):
+    require_module("jax2onnx")
+    require_module("onnxruntime")
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "int8_calibration.py"
+    spec = importlib.util.spec_from_file_location("int8_calibration", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert script.main(["--checkpoint", str(checkpoint_dir), "--data", f"camvid:{camvid_subset}",
+                        "--export-cache", str(tmp_path), "--frames", "2", "--threads", "1"]) == 0
+    rows = [line.split("|") for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+    assert [r[1].strip() + " " + r[2].strip() for r in rows[1:]] == [
+        "float32 —", "int8 minmax", "int8 percentile"]
+    assert all(0.0 <= float(r[4]) <= 1.0 for r in rows[1:])
+    assert float(rows[1][5]) == 0.0  # the float32 row is the reference
+    assert sorted(p.name for p in tmp_path.glob("*int8*")) == [
+        "freespacenet-step7-64-float32-int8-minmax-2.onnx",
+        "freespacenet-step7-64-float32-int8-percentile-2.onnx"]
+    assert script.main(["--checkpoint", str(tmp_path / "none"), "--data", "camvid:/none",
+                        "--export-cache", str(tmp_path)]) == 2
