@@ -1,6 +1,7 @@
 """int8 calibration levers (issue 16): how the calibration method and frame count move the drop.
 
-For each calibration method (ONNX Runtime's MinMax, Percentile, Entropy) and number of
+For each calibration method (ONNX Runtime's MinMax and Percentile; its Entropy is left out, see
+:data:`fsjax.export.CALIBRATION_METHODS`) and number of
 calibration frames (evenly spread over the dataset's *train* split), the checkpoint's float32
 ONNX export is quantized (:func:`fsjax.export.quantize_onnx`) and scored on the val split with
 ``fsjax eval``'s own code, the network on ONNX Runtime; beside it, the float32 export on the same
