@@ -183,7 +183,7 @@ _WINOGRAD_G = np.array([[1 / 4, 0, 0],
                         [-1 / 6, 1 / 6, -1 / 6],
                         [1 / 24, 1 / 12, 1 / 6],
                         [1 / 24, -1 / 12, 1 / 6],
-                        [0, 0, 1]], np.float32)
+                        [0, 0, 1]])  # float64: rounded to the weights' dtype where used
 _WINOGRAD_AT = np.array([[1, 1, 1, 1, 1, 0],
                          [0, 1, -1, 2, -2, 0],
                          [0, 1, 1, 4, 4, 0],
@@ -306,7 +306,7 @@ conv3x3_winograd.defvjp(_winograd_fwd, _winograd_bwd)
 
 def conv_as_matmuls(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: int = 1,
                     padding: Padding | None = None) -> jax.Array:
-    """Dense convolution as matrix products accumulated in float32; equals :func:`conv_reference`.
+    """Dense convolution as matrix products summed in float32 (or float64); equals :func:`conv_reference`.
 
     At stride 1, one product per kernel tap of the shifted input with that tap's
     ``(C_in, C_out)`` matrix; at larger strides (few input channels: the stem, the aux
@@ -315,16 +315,17 @@ def conv_as_matmuls(x: jax.Array, kernel: jax.Array, stride: int = 1, dilation: 
     bfloat16 matrix products use them (~4x faster for the decoder conv).
     """
     kh, kw, c_in, c_out = kernel.shape
+    acc = jnp.promote_types(x.dtype, jnp.float32)  # float64 stays float64
     windows = _windows(x, kh, kw, stride, dilation, padding)
     if stride != 1:
         cols = jnp.concatenate(windows, axis=-1)
         y = jnp.einsum("bhwk,kd->bhwd", cols, kernel.reshape(kh * kw * c_in, c_out),
-                       preferred_element_type=jnp.float32)
+                       preferred_element_type=acc)
         return y.astype(x.dtype)
     taps = kernel.reshape(kh * kw, c_in, c_out)
     total = None
     for window, tap in zip(windows, taps):
-        y = jnp.einsum("bhwc,cd->bhwd", window, tap, preferred_element_type=jnp.float32)
+        y = jnp.einsum("bhwc,cd->bhwd", window, tap, preferred_element_type=acc)
         total = y if total is None else total + y
     return total.astype(x.dtype)
 

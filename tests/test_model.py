@@ -172,62 +172,66 @@ def _loss_and_grads(config, kernels, variables, image, aux, target):
     return jax.jit(jax.value_and_grad(loss, has_aux=True))(variables["params"])
 
 
-def _float64_gradients(config, variables, image, aux, target):
-    """The plain network's gradients computed in float64 throughout."""
-    with float64_network():
-        as64 = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), tree)
-        _, grads = _loss_and_grads(config, False, as64(variables), as64(image), as64(aux), target)
-        return jax.tree_util.tree_map(lambda g: np.asarray(g, np.float64), grads)
-
-
 def test_fast_forms_equal_plain_network_values_and_gradients(monkeypatch):
     """Size 64, batch 4: every fast form runs inside the network (the decoder's 3x3 conv sees
-    4 x 16 tiles, Winograd's threshold), and the fast network equals the plain one.
+    4 x 16 tiles, Winograd's threshold), and the fast network equals the plain one: values in
+    float32, gradients in float64.
 
-    Gradients: float32 gradients of this network are ill-conditioned (conftest.float64_network;
-    here XLA's own convolutions land ~0.4 % from the float64 gradient, fast and plain ~1 %
-    apart), so both float32 forms are scored against the float64 gradient, and the fast forms
-    must be no further from it than XLA's own (a 1 % error in one of their gradients fails)."""
+    Why float64 for the gradients: in float32 this network's gradients at initialisation hinge
+    on which side of ReLU6's kinks a few activations fall, and which form rounds one across a
+    kink depends on the CPU. Measured on an AMD EPYC: the fast forms' head_conv activations were
+    4.9e-5 from float64's (XLA's own 5.1e-5), yet one fell on the other side of 0, moving six
+    gradient leaves 0.3 % (XLA's own 1e-5), while on the Intel Xeons before it none did. In
+    float64 no activation crosses a kink, so an error in a fast form's value or hand-written
+    gradient (``_winograd_bwd``, ``_pointwise_bwd``, ...) shows at its own size. Measured:
+    1.6e-13 at most; broken on purpose, ``_pointwise_bwd``'s kernel gradient scaled by 1 + 1e-6
+    failed at 1e-6, ``conv_as_matmuls`` accumulating in float32 at 9.8e-8. The float32 accuracy
+    of each form's gradient is tests/test_ops.py's."""
     config = ModelConfig(size=64)
     variables = model.init_variables(config, jax.random.PRNGKey(0))
     image = jax.random.uniform(jax.random.PRNGKey(2), (4, 64, 64, 3), minval=-1, maxval=1)
     aux = jax.random.uniform(jax.random.PRNGKey(3), (4, 32, 32, 3), minval=-1, maxval=1)
     rows, cols = jnp.arange(64)[:, None], jnp.arange(64)[None, :]
     target = jnp.broadcast_to((rows >= 24 + cols // 8).astype(jnp.int32), (4, 64, 64))  # floor below a slanted edge
+    forms = ("conv3x3_winograd", "_conv_transpose_overlap_add", "conv_as_matmuls",
+             "_depthwise_stride1", "_pointwise")
 
-    calls = {}
-    for name in ("conv3x3_winograd", "_conv_transpose_overlap_add", "conv_as_matmuls",
-                 "_depthwise_stride1", "_pointwise"):
-        def counted(*args, _name=name, _fn=getattr(ops, name)):
-            calls[_name] = calls.get(_name, 0) + 1
-            return _fn(*args)
-        monkeypatch.setattr(ops, name, counted)
-    (fast_loss, fast_logits), fast_grads = _loss_and_grads(config, True, variables, image, aux, target)
-    monkeypatch.undo()
-    assert set(calls) == {"conv3x3_winograd", "_conv_transpose_overlap_add", "conv_as_matmuls",
-                          "_depthwise_stride1", "_pointwise"}, calls
-    (plain_loss, plain_logits), plain_grads = _loss_and_grads(config, False, variables, image, aux, target)
+    def run_counted(fn, *args):  # fn's result, and the fast forms it traced
+        calls = set()
+        with monkeypatch.context() as patch:
+            for name in forms:
+                def counted(*a, _name=name, _fn=getattr(ops, name)):
+                    calls.add(_name)
+                    return _fn(*a)
+                patch.setattr(ops, name, counted)
+            result = fn(*args)
+        assert calls == set(forms), calls
+        return result
+
+    (fast_loss, fast_logits), _ = run_counted(_loss_and_grads, config, True, variables, image, aux, target)
+    (plain_loss, plain_logits), _ = _loss_and_grads(config, False, variables, image, aux, target)
     scale = float(jnp.max(jnp.abs(plain_logits)))
     np.testing.assert_allclose(fast_logits, plain_logits, atol=1e-4 * scale)
     assert float(fast_loss) == pytest.approx(float(plain_loss), rel=1e-5)
 
-    exact = dict(jax.tree_util.tree_flatten_with_path(
-        _float64_gradients(config, variables, image, aux, target))[0])
+    with float64_network():
+        as64 = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), tree)
+        args64 = (as64(variables), as64(image), as64(aux), target)
+        _, fast_grads = run_counted(_loss_and_grads, config, True, *args64)
+        _, plain_grads = _loss_and_grads(config, False, *args64)
+    exact = dict(jax.tree_util.tree_flatten_with_path(plain_grads)[0])
     largest = max(float(np.abs(leaf).max()) for leaf in exact.values())
-    plain_flat = dict(jax.tree_util.tree_flatten_with_path(plain_grads)[0])
     errors = {}
     for path, fast_leaf in jax.tree_util.tree_flatten_with_path(fast_grads)[0]:
-        if np.abs(exact[path]).max() < 1e-6 * largest:
+        assert fast_leaf.dtype == np.float64, path
+        exact_leaf = np.asarray(exact[path])
+        if np.abs(exact_leaf).max() < 1e-9 * largest:
             # analytically zero: a batch norm's bias whose output only reaches 1x1 conv + batch norm
             assert jax.tree_util.keystr(path).endswith("['project']['bn']['bias']"), path
             continue
-        norm = np.linalg.norm(exact[path])
-        errors[jax.tree_util.keystr(path)] = tuple(
-            float(np.linalg.norm(np.asarray(leaf, np.float64) - exact[path]) / norm)
-            for leaf in (fast_leaf, plain_flat[path]))
-    worst = max(errors, key=lambda k: errors[k][0])
-    print(f"worst fast leaf {worst}: fast {errors[worst][0]:.2g}, plain {errors[worst][1]:.2g} from float64")
-    for path, (fast_error, plain_error) in errors.items():
-        assert fast_error < 0.05, f"{path}: the fast gradient is {fast_error:.2g} from float64's"
-        assert fast_error <= 2 * plain_error + 1e-4, \
-            f"{path}: the fast gradient is {fast_error:.2g} from float64's, XLA's own {plain_error:.2g}"
+        errors[jax.tree_util.keystr(path)] = float(
+            np.linalg.norm(np.asarray(fast_leaf) - exact_leaf) / np.linalg.norm(exact_leaf))
+    worst = max(errors, key=errors.get)
+    print(f"worst fast leaf in float64 {worst}: {errors[worst]:.2g} from XLA's own")
+    for path, error in errors.items():
+        assert error < 1e-8, f"{path}: the fast forms' float64 gradient is {error:.2g} from XLA's own"
