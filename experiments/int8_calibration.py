@@ -94,7 +94,8 @@ def main(argv=None) -> int:
             f"`{args.checkpoint}` (step {step}) quantized by ONNX Runtime's static QDQ quantization "
             f"(int8 weights per channel, uint8 activations) with each calibration method on frames "
             f"of `{args.data}`'s train split, scored on its {args.split} split ({len(scored)} "
-            "frames) on ONNX Runtime; drop: float32 export's freespace IoU minus int8's.", "",
+            "frames) on ONNX Runtime; drop: float32 export's freespace IoU minus int8's. What moves is "
+            "the drop, not generalization: CamVid val shares its sequence with train frames.", "",
             table, "", common.provenance("int8_calibration.py", argv)])
         common.write_section(common.RESULTS, "int8_calibration", body)
     return 0
