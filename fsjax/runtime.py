@@ -207,6 +207,35 @@ def cached_export(checkpoint: Path, config: ModelConfig, variables: Any, step: i
     return path
 
 
+def cpu_flags() -> set[str] | None:
+    """The CPU's feature flags from /proc/cpuinfo; None where it cannot be read (not Linux)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "flags":
+            return set(value.split())
+    return None
+
+
+def bfloat16_warning(runtime: str, precision: str) -> str | None:
+    """A line for users who ask for bfloat16 on a CPU without bfloat16 arithmetic (AVX512-BF16 or
+    AMX): there XLA emulates it (2.3x float32's time at 224 on an AVX2 AMD EPYC, README
+    "Deployment") and OpenVINO runs its bf16 hint in float32. None when it does not apply."""
+    import jax
+
+    if precision != "bfloat16" or (runtime == "jax" and jax.default_backend() != "cpu"):
+        return None
+    flags = cpu_flags()
+    if flags is None or {"avx512_bf16", "amx_bf16"} & flags:
+        return None
+    effect = "emulated, slower than float32" if runtime == "jax" else "run as float32"
+    return (f"--precision bfloat16: this CPU has no bfloat16 arithmetic (AVX512-BF16 or AMX), "
+            f"so on --runtime {runtime} it is {effect}")
+
+
 def build_predictor(runtime: str, precision: str, config: ModelConfig, variables: Any = None,
                     checkpoint: Path | None = None, step: int = 0,
                     calibration: str | None = None, cache_dir: Path | None = None,
@@ -214,6 +243,9 @@ def build_predictor(runtime: str, precision: str, config: ModelConfig, variables
                     ) -> Predictor:
     """The predictor for a checkpoint's model on ``runtime`` at ``precision``."""
     check_choice(runtime, precision)
+    warning = bfloat16_warning(runtime, precision)
+    if warning and log is not None:
+        log(warning)
     if runtime == "jax":
         return jax_predictor(config, precision)
     if checkpoint is None and cache_dir is None:

@@ -230,3 +230,20 @@ def test_int8_calibration_script_scores_each_method(checkpoint_dir, camvid_subse
         "freespacenet-step7-64-float32-int8-percentile-2.onnx"]
     assert script.main(["--checkpoint", str(tmp_path / "none"), "--data", "camvid:/none",
                         "--export-cache", str(tmp_path)]) == 2
+
+
+def test_bfloat16_on_a_cpu_without_bfloat16_arithmetic_says_what_it_becomes(monkeypatch):
+    """bfloat16 on a CPU without AVX512-BF16 / AMX: one line saying JAX emulates it (slower than
+    float32) or OpenVINO runs it as float32; nothing where the CPU has it, the flags cannot be
+    read, or float32 was asked for."""
+    config = ModelConfig(size=32)
+    for flags, precision, expected in (({"avx2", "fma"}, "bfloat16", 1), ({"avx2", "amx_bf16"}, "bfloat16", 0),
+                                       ({"avx512_bf16"}, "bfloat16", 0), (None, "bfloat16", 0),
+                                       ({"avx2"}, "float32", 0)):
+        monkeypatch.setattr(runtime, "cpu_flags", lambda _flags=flags: _flags)
+        lines = []
+        runtime.build_predictor("jax", precision, config, log=lines.append)
+        assert len(lines) == expected, (flags, precision, lines)
+    monkeypatch.setattr(runtime, "cpu_flags", lambda: {"avx2"})
+    assert "emulated" in runtime.bfloat16_warning("jax", "bfloat16")
+    assert "run as float32" in runtime.bfloat16_warning("openvino", "bfloat16")
