@@ -196,7 +196,7 @@ def test_fast_forms_equal_plain_network_values_and_gradients(monkeypatch):
     forms = ("conv3x3_winograd", "_conv_transpose_overlap_add", "conv_as_matmuls",
              "_depthwise_stride1", "_pointwise")
 
-    def run_counted(fn, *args):  # fn's result, and the fast forms it traced
+    def run_counted(fn, *args):  # fn(*args), checking that it traced every fast form
         calls = set()
         with monkeypatch.context() as patch:
             for name in forms:
