@@ -338,6 +338,10 @@ class TrainConfig:
         final weights (0: off; :func:`fsjax.train.precise_batch_stats`). The running averages
         trail the weights by ~10 steps (momentum 0.9) and saw augmented frames, which a short
         run's eval mode shows (the quick demo's predicted every pixel free without it).
+      freeze_backbone: keep the ImageNet backbone (``backbone/``: the stem and the first
+        FEATURE_BLOCKS blocks) exactly as loaded: it runs in eval mode (its batch-norm
+        statistics fixed) and no gradient reaches it, so only the head and decoder learn.
+        For training on rendered scenes: the features stay the ones learned on real photos.
     """
 
     epochs: int = 1000
@@ -355,6 +359,7 @@ class TrainConfig:
     bn_init: str = "identity"
     warmup_steps: int = 0
     precise_bn: int = 0
+    freeze_backbone: bool = False
 
     def __post_init__(self):
         if not 0.0 <= self.ema < 1.0:
@@ -372,6 +377,9 @@ class TrainConfig:
             raise FsjaxError(f"train config: field 'learning_rate' must be positive, got {self.learning_rate}")
         if self.loss not in LOSSES:
             raise FsjaxError(f"train config: field 'loss' must be one of {', '.join(LOSSES)}, got {self.loss!r}")
+        if not isinstance(self.freeze_backbone, bool):
+            raise FsjaxError("train config: field 'freeze_backbone' must be true or false, "
+                             f"got {self.freeze_backbone!r}")
 
     @property
     def steps_per_epoch(self) -> int:

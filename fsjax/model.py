@@ -301,19 +301,25 @@ class FreespaceNet(nn.Module):
     ``kernels`` picks the convolution implementations (:func:`select_kernels`: "fast", "xla",
     a :class:`Kernels`, or None for ``$FSJAX_KERNELS`` / the backend's default). It is chosen
     when the network is built, not stored with the weights.
+
+    ``freeze_backbone`` (training only): the backbone runs in eval mode and its output is a
+    constant to the gradient (TrainConfig.freeze_backbone).
     """
 
     config: ModelConfig = ModelConfig()
     kernels: Any = None
 
     @nn.compact
-    def __call__(self, image, aux=None, train: bool = False):
+    def __call__(self, image, aux=None, train: bool = False, freeze_backbone: bool = False):
         cfg = self.config
         dtype = _dtype(cfg)
         kernels = select_kernels(self.kernels)
         conv = functools.partial(Conv, kernels=kernels, dtype=dtype)
         block = functools.partial(InvertedResidual, config=cfg, kernels=kernels)
-        x = MobileNetV2Features(FEATURE_BLOCKS, cfg, kernels, name="backbone")(image, train)
+        x = MobileNetV2Features(FEATURE_BLOCKS, cfg, kernels, name="backbone")(
+            image, train and not freeze_backbone)
+        if freeze_backbone:
+            x = jax.lax.stop_gradient(x)
         x = block(6, 160, 1, name="head_block_0")(x, train)
         x = block(6, 160, 1, name="head_block_1")(x, train)
         x = ConvBN(256, 1, config=cfg, kernels=kernels, name="head_conv")(x, train)

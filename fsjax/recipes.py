@@ -96,6 +96,9 @@ def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--precise-bn", type=int, metavar="BATCHES",
                        help="after the last step, batch-norm statistics re-measured on this many "
                             "unaugmented training batches with the final weights (0 = off)")
+    group.add_argument("--freeze-backbone", action="store_true", default=None,
+                       help="keep the ImageNet backbone as loaded (eval mode, no gradient): "
+                            "only the head and decoder learn; for rendered training scenes")
     for flag, field in AUGMENT_FLAGS.items():
         group.add_argument("--" + flag.replace("_", "-"), type=float, metavar="X",
                            help=f"augmentation: AugmentConfig.{field}")
@@ -104,7 +107,8 @@ def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
 def configs_from_args(args: argparse.Namespace, base: TrainConfig) -> tuple[TrainConfig, AugmentConfig]:
     """The recipe flags of :func:`add_recipe_arguments` applied to ``base``."""
     overrides = {"loss": args.loss, "ema": args.ema, "bn_init": args.bn_init,
-                 "warmup_steps": args.warmup_steps, "precise_bn": args.precise_bn}
+                 "warmup_steps": args.warmup_steps, "precise_bn": args.precise_bn,
+                 "freeze_backbone": args.freeze_backbone}
     overrides.update({field: getattr(args, flag) for flag, field in AUGMENT_FLAGS.items()})
     return configs(args.recipe, base, **overrides)
 

@@ -149,10 +149,11 @@ BN_INIT_BATCHES = 4  # batches whose statistics bn_init="data" pools
 
 
 def batch_norm_moments(model_config: ModelConfig, variables: dict, images,
-                       train: bool = False) -> dict:
+                       train: bool = False, freeze_backbone: bool = False) -> dict:
     """``{layer path: (mean, mean of squares)}`` of every batch-norm layer's input, per channel
     (float64, host), averaged over the batches ``images`` (``(B, S, S, 3)`` float/uint8
-    [0, 255] at model size), the network in eval mode or, with ``train``, in train mode."""
+    [0, 255] at model size), the network in eval mode or, with ``train``, in train mode
+    (the backbone in eval mode with ``freeze_backbone``, as such a run trains it)."""
     model = FreespaceNet(model_config)
 
     @jax.jit
@@ -168,7 +169,8 @@ def batch_norm_moments(model_config: ModelConfig, variables: dict, images,
 
         image, aux = model_inputs(jnp.asarray(batch, jnp.float32), model_config)
         with nn.intercept_methods(record):
-            model.apply(variables, image, aux, train=train, mutable=["batch_stats"] if train else False)
+            model.apply(variables, image, aux, train=train, freeze_backbone=freeze_backbone,
+                        mutable=["batch_stats"] if train else False)
         return found
 
     totals = None
@@ -219,7 +221,8 @@ def data_bn_init(model_config: ModelConfig, variables: dict, images, scope: str 
     return {"params": params, "batch_stats": stats}
 
 
-def precise_batch_stats(model_config: ModelConfig, variables: dict, images) -> dict:
+def precise_batch_stats(model_config: ModelConfig, variables: dict, images,
+                        freeze_backbone: bool = False) -> dict:
     """``variables`` with every batch-norm layer's running mean and variance replaced by the
     population statistics of its input over ``images``, the network in train mode with these
     weights (as training saw it). "Precise BN" (Wu & Johnson, "Rethinking 'Batch' in
@@ -229,9 +232,14 @@ def precise_batch_stats(model_config: ModelConfig, variables: dict, images) -> d
     Args:
       variables: ``{'params', 'batch_stats'}``.
       images: a sequence of ``(B, S, S, 3)`` float/uint8 [0, 255] batches at model size.
+      freeze_backbone: the backbone ran in eval mode in training; its statistics are kept.
     """
     stats = flax.core.unfreeze(jax.tree_util.tree_map(np.asarray, variables["batch_stats"]))
-    for path, (mean, square) in batch_norm_moments(model_config, variables, images, train=True).items():
+    moments = batch_norm_moments(model_config, variables, images, train=True,
+                                 freeze_backbone=freeze_backbone)
+    for path, (mean, square) in moments.items():
+        if freeze_backbone and path[0] == "backbone":
+            continue
         layer = _layer(stats, path)
         layer["mean"] = mean.astype(np.float32)
         layer["var"] = np.maximum(square - mean ** 2, 0.0).astype(np.float32)
@@ -243,7 +251,8 @@ def _with_precise_batch_stats(model_config, train_config, state, batches) -> Tra
     on the first ``train_config.precise_bn`` batches of ``batches(0)``."""
     images = _first_batches(batches, train_config.precise_bn)
     variables = jax.device_get(eval_variables(state))
-    stats = jax.tree_util.tree_map(jnp.asarray, precise_batch_stats(model_config, variables, images)["batch_stats"])
+    precise = precise_batch_stats(model_config, variables, images, train_config.freeze_backbone)
+    stats = jax.tree_util.tree_map(jnp.asarray, precise["batch_stats"])
     if state.ema is not None:
         return state.replace(ema=dict(state.ema, batch_stats=stats))
     return state.replace(batch_stats=stats)
@@ -294,7 +303,8 @@ def make_train_step(model_config: ModelConfig, train_config: TrainConfig,
 
         def loss_fn(params):
             logits, updates = model.apply({"params": params, "batch_stats": state.batch_stats},
-                                          image, aux, train=True, mutable=["batch_stats"])
+                                          image, aux, train=True, mutable=["batch_stats"],
+                                          freeze_backbone=train_config.freeze_backbone)
             return segmentation_loss(logits, labels, train_config.loss), updates
 
         (loss, updates), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)

@@ -182,3 +182,65 @@ def test_fit_with_precise_bn_saves_the_statistics_of_its_final_weights(tmp_path,
     running = trained["batch_stats"] if ema else trained.batch_stats
     assert max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(
         jax.tree_util.tree_leaves(running), jax.tree_util.tree_leaves(variables["batch_stats"]))) < 1e-5
+
+
+def max_gap(a, b) -> float:
+    return max(float(np.max(np.abs(np.asarray(x) - np.asarray(y))))
+               for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
+
+
+@pytest.mark.parametrize("ema", [0.0, 0.9])
+def test_freeze_backbone_keeps_the_backbone_as_loaded_and_trains_the_rest(tmp_path, ema):
+    """freeze_backbone: after training (precise BN included) the backbone's weights and
+    batch-norm statistics are the initial ones, in the trained state and in what inference
+    loads; the head's moved."""
+    images, labels = tiny_dataset()
+    config = TrainConfig(epochs=2, samples_per_epoch=8, batch_size=4, learning_rate=1e-3,
+                         eval_every=0, ema=ema, precise_bn=2, freeze_backbone=True)
+    initial = jax.tree_util.tree_map(np.asarray, init_variables(ModelConfig(size=SIZE),
+                                                                jax.random.PRNGKey(config.seed)))
+    result = run_fit(tmp_path / "run", images, labels, config)
+    _, loaded, _ = checkpoint.load_for_inference(tmp_path / "run")
+    for variables in ({"params": result.state.params, "batch_stats": result.state.batch_stats},
+                      loaded):
+        for collection in ("params", "batch_stats"):
+            # the EMA of an unchanging weight may round by an ulp per step
+            assert max_gap(variables[collection]["backbone"], initial[collection]["backbone"]) < 1e-6
+            assert max_gap(variables[collection]["head_conv"], initial[collection]["head_conv"]) > 1e-4
+    assert max_gap(result.state.params["decoder_conv"], initial["params"]["decoder_conv"]) > 1e-4
+
+
+def test_freeze_backbone_runs_the_backbone_in_eval_mode_without_gradient():
+    config = ModelConfig(size=SIZE)
+    variables = init_variables(config, jax.random.PRNGKey(0))
+    images = np.random.default_rng(1).integers(0, 255, (2, SIZE, SIZE, 3)).astype(np.float32)
+    image, aux = train.model_inputs(jnp.asarray(images), config)
+    net = FreespaceNet(config)
+
+    def loss(params, freeze):
+        logits, _ = net.apply({"params": params, "batch_stats": variables["batch_stats"]}, image, aux,
+                              train=True, freeze_backbone=freeze, mutable=["batch_stats"])
+        return jnp.mean(logits ** 2)
+
+    frozen = jax.grad(loss)(variables["params"], True)
+    free = jax.grad(loss)(variables["params"], False)
+    assert all(float(jnp.max(jnp.abs(g))) == 0.0 for g in jax.tree_util.tree_leaves(frozen["backbone"]))
+    assert max(float(jnp.max(jnp.abs(g))) for g in jax.tree_util.tree_leaves(free["backbone"])) > 0
+    assert float(jnp.max(jnp.abs(frozen["head_conv"]["conv"]["kernel"]))) > 0
+    _, updates = net.apply(variables, image, aux, train=True, freeze_backbone=True, mutable=["batch_stats"])
+    assert max_gap(updates["batch_stats"]["backbone"], variables["batch_stats"]["backbone"]) == 0.0
+    assert max_gap(updates["batch_stats"]["head_conv"], variables["batch_stats"]["head_conv"]) > 0
+
+
+def test_freeze_backbone_is_a_train_flag():
+    from fsjax import recipes
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    recipes.add_recipe_arguments(parser)
+    train_config, _ = recipes.configs_from_args(parser.parse_args(["--freeze-backbone"]), TrainConfig())
+    assert train_config.freeze_backbone is True
+    train_config, _ = recipes.configs_from_args(parser.parse_args([]), TrainConfig())
+    assert train_config.freeze_backbone is False
+    with pytest.raises(FsjaxError, match="freeze_backbone"):
+        TrainConfig(freeze_backbone="yes")
