@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fsjax import model as model_lib
+from fsjax import model as model_lib, runtime as runtime_lib
 from fsjax.config import CameraConfig, ModelConfig, TrainConfig
 
 Callback = Callable[[dict], None]
@@ -82,19 +82,10 @@ def time_fn(fn: Callable[[], Any], repeats: int = 10, warmup: int = 1) -> Timing
 
 def machine_info() -> dict:
     """CPU, core count and library versions (the ones that matter for the figures)."""
-    cpu, features = platform.processor() or platform.machine(), []
-    try:
-        with open("/proc/cpuinfo") as f:
-            lines = f.read().splitlines()
-    except OSError:
-        lines = []
-    for line in lines:
-        key, _, value = line.partition(":")
-        if key.strip() == "model name":
-            cpu = value.strip()
-        elif key.strip() == "flags":
-            flags = set(value.split())
-            features = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in flags]
+    info = runtime_lib.cpuinfo()
+    cpu = info.get("model name") or platform.processor() or platform.machine()
+    flags = set(info.get("flags", "").split())
+    features = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in flags]
     versions = {"python": platform.python_version(), "numpy": np.__version__, "jax": jax.__version__}
     for name in ("jaxlib", "flax", "torch", "onnxruntime", "jax2onnx", "openvino"):
         try:
@@ -304,7 +295,7 @@ def runtime_models(config: ModelConfig, variables, runtimes: Sequence[tuple[str,
     (random weights: only speed is measured)."""
     from pathlib import Path
 
-    from fsjax import export, runtime as runtime_lib
+    from fsjax import export
 
     paths, skipped = {}, {}
     base = Path(folder) / f"fsjax-{config.size}-float32.onnx"
@@ -330,8 +321,6 @@ def bench_deploy_case(config: ModelConfig, variables, dtypes: Sequence[str], run
                       repeats: int, folder: str, threads: int | None = None) -> list[dict]:
     """Batch 1, one size: fsjax on JAX (each dtype), fsjax on each (runtime, precision) and
     every inference peer (any dtype), all timed interleaved in one :func:`time_fns` run."""
-    from fsjax import runtime as runtime_lib
-
     batch = 1
     runs: dict[str, Callable[[], Any]] = {}
     rows: dict[str, dict] = {}
@@ -379,7 +368,7 @@ def bench_pipelines(config: ModelConfig, variables, dtypes: Sequence[str], runti
                     folder: str, threads: int | None = None) -> list[dict]:
     """The whole chain (uint8 480x640 frame -> 3D points, batch 1) with the network on JAX
     (each dtype) and on each (runtime, precision), timed interleaved; frames/s in ``per_s``."""
-    from fsjax import pipeline, runtime as runtime_lib
+    from fsjax import pipeline
 
     camera = CameraConfig()
     frames = jnp.asarray(np.random.default_rng(0).integers(0, 256, (1, camera.height, camera.width, 3),

@@ -207,17 +207,24 @@ def cached_export(checkpoint: Path, config: ModelConfig, variables: Any, step: i
     return path
 
 
-def cpu_flags() -> set[str] | None:
-    """The CPU's feature flags from /proc/cpuinfo; None where it cannot be read (not Linux)."""
+def cpuinfo() -> dict[str, str]:
+    """The first CPU's fields in /proc/cpuinfo (``"model name"``, ``"flags"``, ...); empty where
+    it cannot be read (not Linux)."""
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return None
+        return {}
+    fields = {}
     for line in text.splitlines():
         key, _, value = line.partition(":")
-        if key.strip() == "flags":
-            return set(value.split())
-    return None
+        fields.setdefault(key.strip(), value.strip())
+    return fields
+
+
+def cpu_flags() -> set[str] | None:
+    """The CPU's feature flags from /proc/cpuinfo; None where it cannot be read (not Linux)."""
+    flags = cpuinfo().get("flags")
+    return None if flags is None else set(flags.split())
 
 
 def bfloat16_warning(runtime: str, precision: str) -> str | None:
