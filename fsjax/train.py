@@ -587,6 +587,9 @@ def train_and_evaluate(data: str, out_dir: Path, model_config: ModelConfig,
         raise FsjaxError(f"{pretrained}: --pretrained file not found")
     if pretrained and init:
         raise FsjaxError("--init: give either --init CHECKPOINT or --pretrained TFLITE, not both")
+    if train_config.freeze_backbone and not (pretrained or init or resume):
+        raise FsjaxError("--freeze-backbone keeps the backbone as loaded: give --pretrained TFLITE "
+                         "(or --init CHECKPOINT), else it would stay random")
     resuming = resume and checkpoint.check_resume(out_dir / checkpoint.LAST, model_config,
                                                   train_config) is not None
     if not resume and (out_dir / checkpoint.LAST).is_dir() and any((out_dir / checkpoint.LAST).iterdir()):

@@ -288,6 +288,17 @@ def test_unwritable_output_folder_fails_before_training(tmp_path, capsys):
             f"({'Not a directory' if out.parent == blocker else 'Permission denied'})"]
 
 
+def test_freezing_a_backbone_that_was_never_loaded_is_refused(tmp_path, capsys):
+    data = write_dataset(tmp_path / "data")
+    rc = main(["train", "--data", f"folder:{data}", "--out", str(tmp_path / "run"), *FLAGS,
+               "--freeze-backbone"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.strip().splitlines() == [
+        "fsjax: error: --freeze-backbone keeps the backbone as loaded: give --pretrained TFLITE "
+        "(or --init CHECKPOINT), else it would stay random"]
+    assert not (tmp_path / "run" / "last").exists()
+
+
 def test_the_lock_names_the_holder_and_dies_with_it(tmp_path, capsys):
     out = tmp_path / "run"
     out.mkdir()
