@@ -194,3 +194,56 @@ def test_frame_level_shading_passes_equal_the_per_pixel_forms():
     assert np.array_equal(glossy.free, matte.free)
     difference = np.abs(glossy.rgb.astype(int) - matte.rgb.astype(int)).sum(-1)
     assert (difference[floor] > 0).mean() > 0.5 and (difference[~floor] == 0).all()
+
+
+def test_floor_look_boxes_wear_the_floor_material_and_change_no_label():
+    """A FLOOR_LOOK box is textured with the scene's floor material at its face coordinates
+    (tinted by its colour), never with a rug; labels and geometry are those of a painted box."""
+    from fsjax.data.synthetic import shading
+
+    scene = jax.tree.map(np.asarray, syn.make_scene(
+        [dict(center=(2.0, 0.0), half=(0.3, 0.4), z=(0.0, 1.0), yaw=0.0)], floor_kind=syn.FLOOR_WOOD))
+    # the face towards the robot (normal -x): along it is local y, up is z; the top face: world x/y
+    front = shading.box_face_coords(np.float32([1.7, 0.25, 0.6]), np.float32([-1, 0, 0]), 0, scene)
+    top = shading.box_face_coords(np.float32([2.1, -0.2, 1.0]), np.float32([0, 0, 1]), 0, scene)
+    side = shading.box_face_coords(np.float32([1.9, 0.4, 0.3]), np.float32([0, 1, 0]), 0, scene)
+    np.testing.assert_allclose(np.asarray(front), [0.25, 0.6], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(top), [2.1, -0.2], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(side), [-0.1, 0.3], atol=1e-6)
+
+    box = dict(center=(2.0, 0.0), half=(0.3, 0.4), z=(0.0, 1.0), color=(0.8, 0.8, 0.8))
+    rug = dict(center=(0.0, 0.0), half=(3.0, 3.0))   # covers every face coordinate of the box
+    painted = render_one(syn.make_scene([box], rugs=[rug], floor_kind=syn.FLOOR_WOOD, ambient=0.6))
+    worn = render_one(syn.make_scene([dict(box, material=syn.FLOOR_LOOK)], rugs=[rug],
+                                     floor_kind=syn.FLOOR_WOOD, ambient=0.6))
+    for field in ("free", "depth", "surface", "points"):
+        assert np.array_equal(getattr(painted, field), getattr(worn, field)), field
+    on_box = worn.surface == syn.BOX
+    assert on_box.sum() > 100
+    assert (np.abs(painted.rgb.astype(int) - worn.rgb.astype(int)).sum(-1)[on_box] > 0).mean() > 0.5
+    # the rug lies on the floor, not on the box's faces (whose coordinates it covers)
+    bare = render_one(syn.make_scene([dict(box, material=syn.FLOOR_LOOK)], floor_kind=syn.FLOOR_WOOD,
+                                     ambient=0.6))
+    assert np.array_equal(worn.rgb[on_box], bare.rgb[on_box])
+    assert not np.array_equal(worn.rgb[~on_box], bare.rgb[~on_box])
+
+
+def test_floor_look_is_drawn_apart_from_the_rest_of_the_scene(monkeypatch):
+    """Half the sampled scenes have FLOOR_LOOK boxes; turning it off changes nothing else."""
+    from fsjax.data.synthetic import sampling
+
+    keys = [syn.split_seed(0, "train", i) for i in range(40)]
+    scenes = [syn.sample_scene(k, 64, 48)[0] for k in keys]
+    share = np.mean([(np.asarray(s.box_material) == syn.FLOOR_LOOK).any() for s in scenes])
+    assert 0.3 < share < 0.7
+    monkeypatch.setattr(sampling, "FLOOR_LOOK_SCENES", 0.0)
+    for key, scene in zip(keys, scenes):
+        plain = syn.sample_scene(key, 64, 48)[0]
+        assert not (np.asarray(plain.box_material) == syn.FLOOR_LOOK).any()
+        worn = np.asarray(scene.box_material) == syn.FLOOR_LOOK
+        for field in scene._fields:
+            a, b = np.asarray(getattr(scene, field)), np.asarray(getattr(plain, field))
+            if field in ("box_material", "box_color"):
+                assert np.array_equal(a[~worn], b[~worn]), field
+            else:
+                assert np.array_equal(a, b), field
