@@ -50,9 +50,7 @@ of ``geometry.camera_to_base``, so a ground point the renderer finds projects ba
 realistic size with a ceiling and lights; walls in mostly neutral paint with baseboards, doors
 and windows; tables with legs, chairs, people-like shapes, sofas, shelves, clutter, cables, rugs
 (free); six floor materials (tiles, wood, carpet, concrete, vinyl, marble) in real-world
-palettes, some scenes in saturated colours; in half the scenes about a third of the walls,
-doors and furniture wear the floor's own material (``FLOOR_LOOK``: texture randomisation, so
-that what is floor is told by where it lies, not by its look); ceiling point lights with fall-off, a directional
+palettes, some scenes in saturated colours; ceiling point lights with fall-off, a directional
 fill, soft contact shadows, mirror reflections on glossy floors; exposure and white balance,
 vignetting, image-space motion blur, a highlight roll-off, Gaussian sensor noise, JPEG
 compression (host, :func:`load_synthetic`), optional sub-frame motion blur (the mean of three
@@ -82,14 +80,14 @@ from fsjax.data.synthetic.raycast import drivable, dropoff_penetration
 from fsjax.data.synthetic.rendering import RenderedFrame, cameras, render, render_batch
 from fsjax.data.synthetic.sampling import sample_camera, sample_scene
 from fsjax.data.synthetic.scene import (BOX, CEILING, EDGE_COUNT, EDGE_SAMPLES, EDGE_SPACING_M,
-                                        FLOOR, FLOOR_CARPET, FLOOR_CONCRETE, FLOOR_LOOK,
-                                        FLOOR_MARBLE, FLOOR_TILES, FLOOR_VINYL, FLOOR_WOOD, FREE_SIDE_M,
+                                        FLOOR, FLOOR_CARPET, FLOOR_CONCRETE, FLOOR_MARBLE,
+                                        FLOOR_TILES, FLOOR_VINYL, FLOOR_WOOD, FREE_SIDE_M,
                                         LEDGE_LENGTH_M, LOWER_FLOOR, MAX_BOXES, MAX_HOLES,
                                         MAX_LIGHTS, MAX_RANGE_M, MAX_RUGS, MAX_STEPS, PIT_BOTTOM,
                                         PIT_WALL, SKY, Scene, make_scene, stack)
 
 __all__ = ["BOX", "Boundary", "CEILING", "DEFAULT_SIZES", "EDGE_COUNT", "EDGE_SAMPLES",
-           "EDGE_SPACING_M", "FLOOR", "FLOOR_CARPET", "FLOOR_CONCRETE", "FLOOR_LOOK", "FLOOR_MARBLE",
+           "EDGE_SPACING_M", "FLOOR", "FLOOR_CARPET", "FLOOR_CONCRETE", "FLOOR_MARBLE",
            "FLOOR_TILES", "FLOOR_VINYL", "FLOOR_WOOD", "FREE_SIDE_M", "LEDGE_LENGTH_M",
            "LOWER_FLOOR", "MAX_BOXES", "MAX_HOLES", "MAX_LIGHTS", "MAX_RANGE_M", "MAX_RUGS",
            "MAX_STEPS", "PIT_BOTTOM", "PIT_WALL", "RenderedFrame", "SKY", "Scene", "cameras",

@@ -16,8 +16,8 @@ import math
 import numpy as np
 
 from fsjax.config import CameraConfig
-from fsjax.data.synthetic.scene import (FABRIC, FLOOR_CARPET, FLOOR_CONCRETE, FLOOR_LOOK,
-                                        FLOOR_MARBLE, FLOOR_TILES, FLOOR_VINYL, FLOOR_WOOD, MAX_BOXES,
+from fsjax.data.synthetic.scene import (FABRIC, FLOOR_CARPET, FLOOR_CONCRETE, FLOOR_MARBLE,
+                                        FLOOR_TILES, FLOOR_VINYL, FLOOR_WOOD, MAX_BOXES,
                                         MAX_HOLES, MAX_LIGHTS, MAX_RANGE_M, MAX_RUGS, MAX_STEPS,
                                         METAL, PAINT, WINDOW, WOOD, Scene, make_scene,
                                         rect_corners, rects_overlap)
@@ -111,23 +111,6 @@ def _object_colour(rng, material):
 
 
 # --------------------------------------------------------------------------- objects
-
-FLOOR_LOOK_SCENES = 0.5   # share of scenes where some surfaces wear the floor's material
-FLOOR_LOOK_BOXES = 0.3    # in those, the share of boxes (walls, doors, furniture) that do
-
-
-def _wear_the_floor(rng, boxes: list[dict]) -> None:
-    """Texture randomisation: in some scenes, some boxes get the floor's own material
-    (FLOOR_LOOK; their colour becomes a grey-ish tint of it, 0.6-1), so that a network cannot call a
-    surface floor by its look alone: a wood cabinet on a wood floor, a tiled wall. Drawn from
-    its own generator, so everything else in a scene stays as it was."""
-    if rng.random() >= FLOOR_LOOK_SCENES:
-        return
-    for box in boxes:
-        if box["material"] != WINDOW and rng.random() < FLOOR_LOOK_BOXES:
-            box["material"] = FLOOR_LOOK
-            box["color"] = tuple(np.clip(rng.uniform(0.6, 1.0) * rng.uniform(0.9, 1.1, 3), 0, 1))
-
 
 def _box(center, half, z, material=PAINT, color=(0.5, 0.5, 0.5), base=0.0, yaw=0.0):
     return dict(center=tuple(center), half=tuple(half), z=tuple(z), material=material,
@@ -401,7 +384,6 @@ def sample_scene(seed, width: int = 480, height: int = 360, motion_blur: bool = 
     warm = rng.uniform(-0.1, 0.1)
     seeds = rng.integers(0, 2 ** 32, 2, dtype=np.uint64)
     blur = rng.random() < 0.3
-    _wear_the_floor(np.random.default_rng(int(seeds[0])), boxes)
     scene = make_scene(
         boxes, holes, dropoff, clearance, ceiling=ceiling if has_ceiling else None,
         lights=lights, rugs=rugs, **_floor_look(rng), floor_angle=rng.uniform(0, math.pi) if layout != "corridor" else turn + rng.choice([0, math.pi / 2]),

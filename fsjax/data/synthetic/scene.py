@@ -26,10 +26,8 @@ MAX_RANGE_M = 8.0         # range of sampled cameras (CameraConfig.max_range_m)
 # Floor materials (Scene.floor_kind).
 FLOOR_TILES, FLOOR_WOOD, FLOOR_CARPET, FLOOR_CONCRETE, FLOOR_VINYL, FLOOR_MARBLE = range(6)
 FLOOR_KINDS = 6
-# Box materials (Scene.box_material): painted plaster, wood, fabric, metal, window (emissive),
-# and FLOOR_LOOK: the scene's own floor material, tinted by the box colour (a cabinet, table top
-# or wall that looks like the floor, so that what is floor must be told by where it lies).
-PAINT, WOOD, FABRIC, METAL, WINDOW, FLOOR_LOOK = range(6)
+# Box materials (Scene.box_material): painted plaster, wood, fabric, metal, window (emissive).
+PAINT, WOOD, FABRIC, METAL, WINDOW = range(5)
 
 # Surface ids of the first hit.
 SKY, FLOOR, LOWER_FLOOR, BOX, PIT_BOTTOM, PIT_WALL, CEILING = range(7)
@@ -45,7 +43,7 @@ class Scene(NamedTuple):
     ``drop_rise ()``, ``drop_run ()``, ``drop_steps () int32`` in 1..MAX_STEPS,
     ``drop_valid () bool``; ``clearance ()`` robot height, metres; ``ceiling_z ()`` and
     ``ceiling_valid () bool`` (a ceiling plane: not free, like everything but the floor).
-    Appearance: ``box_material (B,) int32`` (PAINT, WOOD, FABRIC, METAL, WINDOW, FLOOR_LOOK),
+    Appearance: ``box_material (B,) int32`` (PAINT, WOOD, FABRIC, METAL, WINDOW),
     ``box_base (B,)`` baseboard height on the box (0: none), ``base_color (3,)``;
     ``rug_center (R, 2)``, ``rug_half (R, 2)``, ``rug_yaw (R,)``, ``rug_colors (R, 2, 3)``,
     ``rug_valid (R,)`` (rugs are texture only: free floor);

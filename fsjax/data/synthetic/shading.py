@@ -5,8 +5,7 @@ here changes a label.
 * Floors (``Scene.floor_kind``): tiles with grout, wood planks with grain and staggered ends,
   carpet, concrete, vinyl with flecks, marble with veins; rugs (free) drawn over them.
 * Boxes (``Scene.box_material``): painted plaster with a baseboard, wood grain, fabric, metal,
-  windows (emissive, with mullions), or the floor's own material (FLOOR_LOOK, laid on the
-  box's faces: texture randomisation, so that a surface's look does not say it is floor).
+  windows (emissive, with mullions).
 * Light: ambient times a soft contact-shadow term (under and around boxes, where walls meet
   the floor, which also dims the direct light there), a directional fill, and up to MAX_LIGHTS
   ceiling point lights with inverse-square fall-off; the ceiling shows the light panels.
@@ -20,8 +19,8 @@ import jax
 import jax.numpy as jnp
 
 from fsjax.data.synthetic.raycast import map_rays, rotate, to_local, upward_hit
-from fsjax.data.synthetic.scene import (BOX, CEILING, FLOOR, FLOOR_LOOK, LOWER_FLOOR, PIT_BOTTOM,
-                                        PIT_WALL, SKY, WINDOW, Scene)
+from fsjax.data.synthetic.scene import (BOX, CEILING, FLOOR, LOWER_FLOOR, PIT_BOTTOM, PIT_WALL,
+                                        SKY, WINDOW, Scene)
 
 _PANEL_HALF_M = 0.3        # ceiling light panels: squares this half size around each light
 _PANEL_GLOW = 2.2          # their radiance (1 = white paper in full light)
@@ -135,16 +134,6 @@ def _material_pixel(material, xy, footprint, scene: Scene):
     return mean + (texture - mean) * jnp.maximum(fade, 0.15)
 
 
-def box_face_coords(p, normal, box, scene: Scene):
-    """Where a point ``p (3,)`` on box ``box`` lies on its face, in metres: world x/y on a top
-    or bottom face, (along the face, height) on a side: the coordinates a FLOOR_LOOK box's
-    floor material is laid out in."""
-    local = to_local(p[:2], scene.box_center[box], scene.box_yaw[box])
-    across_x = jnp.abs(rotate(normal[:2], -scene.box_yaw[box])[0]) > 0.5   # a face facing local x
-    side = jnp.stack([jnp.where(across_x, local[1], local[0]), p[2]])
-    return jnp.where(jnp.abs(normal[2]) > 0.5, p[:2], side)
-
-
 def _rug_pixel(xy, footprint, floor, scene: Scene):
     """Rugs over the floor colour at one point: a field with a woven pattern and an 8 cm border
     band. Returns (RGB, on a rug)."""
@@ -161,11 +150,9 @@ def _rug_pixel(xy, footprint, floor, scene: Scene):
     return jnp.where(on_rug, rug[jnp.argmax(inside)], floor), on_rug
 
 
-def floor_albedo(xy, footprint, scene: Scene, chunk, rugs_allowed=None):
+def floor_albedo(xy, footprint, scene: Scene, chunk):
     """``(N, 2)`` floor points -> ``(N, 3)`` RGB and ``(N,)`` on a rug. The scene's one material
-    is chosen once per frame (``lax.switch``), so only it is computed for every pixel.
-    ``rugs_allowed (N,) bool``: where rugs may be drawn (default everywhere; not on the face
-    coordinates of FLOOR_LOOK boxes)."""
+    is chosen once per frame (``lax.switch``), so only it is computed for every pixel."""
     def branch(material):
         def run():
             pixel = lambda x, f: _material_pixel(material, x, f, scene)  # noqa: E731
@@ -173,19 +160,13 @@ def floor_albedo(xy, footprint, scene: Scene, chunk, rugs_allowed=None):
         return run
 
     floor = jax.lax.switch(scene.floor_kind, [branch(m) for m in _FLOOR_MATERIALS])
-    def rugs():
-        rugged, on_rug = map_rays(lambda a: _rug_pixel(*a, scene), (xy, footprint, floor), chunk)
-        if rugs_allowed is None:
-            return rugged, on_rug
-        return jnp.where(rugs_allowed[:, None], rugged, floor), on_rug & rugs_allowed
-
+    rugs = lambda: map_rays(lambda a: _rug_pixel(*a, scene), (xy, footprint, floor), chunk)  # noqa: E731
     return jax.lax.cond(jnp.any(scene.rug_valid), rugs,
                         lambda: (floor, jnp.zeros(floor.shape[:1], bool)))
 
 
-def _box_albedo(p, normal, box, floor, scene: Scene):
-    """RGB of a point on box ``box``, and whether it glows (a window); ``floor`` is the floor
-    material at the point's face coordinates (used by FLOOR_LOOK boxes)."""
+def _box_albedo(p, normal, box, scene: Scene):
+    """RGB of a point on box ``box``, and whether it glows (a window)."""
     colour = scene.box_color[box]
     seed = scene.floor_seed + 31 + box
     local = to_local(p[:2], scene.box_center[box], scene.box_yaw[box])
@@ -202,9 +183,9 @@ def _box_albedo(p, normal, box, floor, scene: Scene):
     # One value-noise lookup per pixel, at the coordinates of the box's material (a noise call
     # per material for every pixel cost more than the ray's box test).
     noise_x = jnp.stack([p[0] * 9.0 + p[2] * 7.0, along * 1.5, p[0] * 40.0 + p[2] * 30.0,
-                         along * 2.0, a * 3.0, a])[material]
+                         along * 2.0, a * 3.0])[material]
     noise_y = jnp.stack([p[1] * 9.0 - p[2] * 7.0, grain_v * 6.0, p[1] * 40.0, p[2] * 60.0,
-                         b * 3.0, b])[material]
+                         b * 3.0])[material]
     noise = _value_noise(noise_x, noise_y, seed)
     paint = colour * (0.96 + 0.08 * noise)
     paint = jnp.where((p[2] < scene.box_base[box]) & ~horizontal, scene.base_color, paint)
@@ -213,7 +194,7 @@ def _box_albedo(p, normal, box, floor, scene: Scene):
     metal = colour * (0.85 + 0.25 * noise)
     mullion = (jnp.abs(a) > 0.93) | (jnp.abs(b) > 0.9) | (jnp.abs(a) < 0.02) | (jnp.abs(b) < 0.03)
     window = jnp.where(mullion, scene.base_color * 0.8, scene.sky_color * (1.4 + 0.3 * noise))
-    rgb = jnp.stack([paint, wood, fabric, metal, window, floor * colour])[material]
+    rgb = jnp.stack([paint, wood, fabric, metal, window])[material]
     return rgb, (material == WINDOW) & ~mullion
 
 
@@ -273,7 +254,7 @@ def _lit_pixel(o, d, t, surface, normal, box, floor, on_rug, fx, scene: Scene):
     """RGB (linear-ish, 1 = white in full light; may exceed 1) of one pixel's first hit,
     before any floor reflection; ``floor`` is its floor albedo (:func:`floor_albedo`)."""
     p = o + t * d
-    box_rgb, box_glow = _box_albedo(p, normal, box, floor, scene)
+    box_rgb, box_glow = _box_albedo(p, normal, box, scene)
     ceiling_rgb, panel = _ceiling_albedo(p, scene)
     speckle = _value_noise(p[0] * 8.0 + p[2] * 5.0, p[1] * 8.0 - p[2] * 5.0, scene.floor_seed + 11)
     pit_rgb = scene.pit_color * (0.8 + 0.4 * speckle)
@@ -304,11 +285,7 @@ def shade(o, d, t, surface, normal, box, fx, scene: Scene, chunk):
     distance = t * jnp.linalg.norm(d, axis=-1)
     cos_view = jnp.abs(jnp.sum(normal * d, -1)) / jnp.linalg.norm(d, axis=-1)
     footprint = distance / (fx * jnp.maximum(cos_view, 0.05))
-    # FLOOR_LOOK boxes wear the floor material at their face coordinates (the same pass).
-    floor_look = (surface == BOX) & (scene.box_material[box] == FLOOR_LOOK)
-    faces = map_rays(lambda a: box_face_coords(*a, scene), (p, normal, box), chunk)
-    floor, on_rug = floor_albedo(jnp.where(floor_look[:, None], faces, p[:, :2]), footprint,
-                                 scene, chunk, rugs_allowed=~floor_look)
+    floor, on_rug = floor_albedo(p[:, :2], footprint, scene, chunk)
     lit = map_rays(lambda a: _lit_pixel(o, *a, fx, scene),
                    (d, t, surface, normal, box, floor, on_rug), chunk)
     plain = (surface != FLOOR) | on_rug
