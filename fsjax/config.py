@@ -340,8 +340,9 @@ class TrainConfig:
         run's eval mode shows (the quick demo's predicted every pixel free without it).
       freeze_backbone: keep the ImageNet backbone (``backbone/``: the stem and the first
         FEATURE_BLOCKS blocks) exactly as loaded: it runs in eval mode (its batch-norm
-        statistics fixed) and no gradient reaches it, so only the head and decoder learn.
-        For training on rendered scenes: the features stay the ones learned on real photos.
+        statistics fixed) and no gradient reaches it, so only the head and decoder learn
+        (tried for rendered training scenes, to keep the features learned on real photos: no
+        gain on real rooms, experiments/RESULTS.md, section sim_to_real).
     """
 
     epochs: int = 1000

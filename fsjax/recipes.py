@@ -98,7 +98,7 @@ def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
                             "unaugmented training batches with the final weights (0 = off)")
     group.add_argument("--freeze-backbone", action="store_true", default=None,
                        help="keep the ImageNet backbone as loaded (eval mode, no gradient): "
-                            "only the head and decoder learn; for rendered training scenes")
+                            "only the head and decoder learn (needs --pretrained or --init)")
     for flag, field in AUGMENT_FLAGS.items():
         group.add_argument("--" + flag.replace("_", "-"), type=float, metavar="X",
                            help=f"augmentation: AugmentConfig.{field}")
