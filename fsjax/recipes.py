@@ -54,7 +54,8 @@ DEFAULT_RECIPE = "robust"
 # Flag -> AugmentConfig field, for the augmentation strengths a user may override.
 AUGMENT_FLAGS = {"aug_contrast": "contrast_std", "aug_gamma": "gamma_std",
                  "aug_noise": "noise_std", "aug_jpeg": "jpeg_prob", "aug_scale_max": "scale_max",
-                 "aug_hue": "hue_std_deg", "aug_saturation": "saturation_std"}
+                 "aug_hue": "hue_std_deg", "aug_saturation": "saturation_std",
+                 "aug_pasta": "pasta_prob"}
 
 
 def configs(recipe: str, base: TrainConfig, **overrides) -> tuple[TrainConfig, AugmentConfig]:

@@ -42,8 +42,45 @@ def test_ops_do_what_they_say():
     np.testing.assert_allclose(aug.jpeg_quantise(flat, 30.0), flat, atol=1.5)  # DC survives
 
 
+def band_change(before, after, low):
+    """Mean relative change of the Fourier amplitudes below (low=True) or above a quarter of
+    the highest spatial frequency, over channels."""
+    radius = np.asarray(aug.amplitude_noise_scale(*before.shape[:2], 1.0, 0.0, 1.0))
+    band = radius < 0.25 if low else radius > 0.5
+    a = np.abs(np.fft.fft2(np.asarray(before), axes=(0, 1)))[band]
+    b = np.abs(np.fft.fft2(np.asarray(after), axes=(0, 1)))[band]
+    return float(np.mean(np.abs(b - a) / (a + 1e-3)))
+
+
+def test_pasta_perturbs_fine_detail_more_than_coarse_structure():
+    scale = np.asarray(aug.amplitude_noise_scale(16, 24, 3.0, 0.25, 2.0))
+    assert scale[0, 0] == pytest.approx(0.25)  # DC: only beta
+    assert scale.max() == pytest.approx(3.0 ** 2 + 0.25)  # the highest frequency
+    np.testing.assert_allclose(  # no noise at all: the frame itself
+        aug.perturb_amplitude_spectrum(jax.random.PRNGKey(0), IMAGE, 0.0, 0.0, 2.0), IMAGE, atol=1e-3)
+    changes = [(band_change(IMAGE, out, True), band_change(IMAGE, out, False))
+               for out in (aug.perturb_amplitude_spectrum(jax.random.PRNGKey(seed), IMAGE)
+                           for seed in range(4))]
+    for low, high in changes:
+        assert high > 3 * low  # proportional: high frequencies move far more
+
+
+def test_pasta_keeps_the_label_and_follows_its_probability():
+    base = no_augmentation()
+    never = augment(jax.random.PRNGKey(3), IMAGE, LABEL, base)
+    always = augment(jax.random.PRNGKey(3), IMAGE, LABEL,
+                     AugmentConfig(**{**base.__dict__, "pasta_prob": 1.0}))
+    np.testing.assert_array_equal(always[1], never[1])
+    assert float(jnp.mean(jnp.abs(always[0] - never[0]))) > 1.0
+    assert float(always[0].min()) >= 0 and float(always[0].max()) <= 255
+    half = AugmentConfig(**{**base.__dict__, "pasta_prob": 0.5})
+    changed = [float(jnp.max(jnp.abs(augment(jax.random.PRNGKey(s), IMAGE, LABEL, half)[0] - IMAGE)))
+               > 1e-2 for s in range(40)]
+    assert 10 <= sum(changed) <= 30
+
+
 STRONG = AugmentConfig(contrast_std=0.3, gamma_std=0.3, noise_std=8.0, jpeg_prob=1.0,
-                       scale_min=0.8, scale_max=1.6, hsv_jitter=True)
+                       scale_min=0.8, scale_max=1.6, hsv_jitter=True, pasta_prob=0.5)
 
 
 def test_full_augmentation_plain_jit_vmap_agree_and_stay_in_range():
@@ -91,5 +128,7 @@ def test_bad_fields_name_themselves():
         AugmentConfig(scale_min=1.5, scale_max=1.2)
     with pytest.raises(FsjaxError, match="jpeg_prob"):
         AugmentConfig(jpeg_prob=2.0)
+    with pytest.raises(FsjaxError, match="pasta_prob"):
+        AugmentConfig(pasta_prob=1.5)
     with pytest.raises(FsjaxError, match="jpeg_quality_min"):
         AugmentConfig(jpeg_quality_min=0.0)

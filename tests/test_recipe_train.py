@@ -16,6 +16,11 @@ from fsjax.model import BN_EPSILON, FreespaceNet, MobileNetV2Features, init_vari
 from test_train import SIZE, run_fit, tiny_dataset
 
 
+def max_gap(a, b) -> float:
+    return max(float(np.max(np.abs(np.asarray(x) - np.asarray(y))))
+               for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
+
+
 def leaves_close(a, b, atol=1e-6):
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=atol, rtol=0)
@@ -38,9 +43,7 @@ def test_ema_resumes_exactly_and_is_what_inference_loads(tmp_path):
     _, raw, meta = checkpoint.load_for_inference(tmp_path / "whole", ema=False)
     assert meta["weights"] == "trained"
     leaves_close(raw["params"], whole.state.params)
-    gap = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(
-        jax.tree_util.tree_leaves(variables["params"]), jax.tree_util.tree_leaves(raw["params"])))
-    assert gap > 1e-5  # the EMA is not the last step's weights
+    assert max_gap(variables["params"], raw["params"]) > 1e-5  # the EMA is not the last step's weights
 
 
 def test_ema_follows_its_recursion():
@@ -180,13 +183,7 @@ def test_fit_with_precise_bn_saves_the_statistics_of_its_final_weights(tmp_path,
     leaves_close(variables["batch_stats"], expected["batch_stats"], atol=1e-5)
     trained = result.state.ema if ema else result.state
     running = trained["batch_stats"] if ema else trained.batch_stats
-    assert max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(
-        jax.tree_util.tree_leaves(running), jax.tree_util.tree_leaves(variables["batch_stats"]))) < 1e-5
-
-
-def max_gap(a, b) -> float:
-    return max(float(np.max(np.abs(np.asarray(x) - np.asarray(y))))
-               for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True))
+    assert max_gap(running, variables["batch_stats"]) < 1e-5
 
 
 @pytest.mark.parametrize("ema", [0.0, 0.9])

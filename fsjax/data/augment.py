@@ -19,8 +19,9 @@ then clip to [0, 255]. Labels keep their values (0, 1, 255 = ignore).
 Beyond the paper, all off by default (issue 19: lighting is the main shift between scenes):
 random-scale crops (a zoom ~U(scale_min, scale_max) at a uniformly random position, merged
 into the affine map), contrast about the frame's mean grey, gamma, Gaussian noise and a
-JPEG-like 8x8 DCT quantisation. Their random draws come from a key of their own, so with them
-off the paper's augmentation is bit for bit what it was.
+JPEG-like 8x8 DCT quantisation, and PASTA's amplitude-spectrum perturbation (issue 14:
+synthetic-to-real). Their random draws come from keys of their own, so with them off the
+paper's augmentation is bit for bit what it was.
 """
 
 from __future__ import annotations
@@ -60,6 +61,10 @@ class AugmentConfig:
       jpeg_prob: probability of a JPEG-like quantisation (8x8 DCT of YCbCr, the JPEG tables
         at a quality ~U(jpeg_quality_min, 95)).
       jpeg_quality_min: lowest JPEG quality drawn (1-95).
+      pasta_prob: probability of PASTA (:func:`perturb_amplitude_spectrum`) right after the
+        geometric warp.
+      pasta_alpha, pasta_beta, pasta_k: its strength ``(alpha * r) ** k + beta`` at the
+        relative spatial frequency r (0 = DC, 1 = the highest); the paper's defaults.
     """
 
     rotation_std_deg: float = 3.0
@@ -81,6 +86,10 @@ class AugmentConfig:
     noise_std: float = 0.0
     jpeg_prob: float = 0.0
     jpeg_quality_min: float = 30.0
+    pasta_prob: float = 0.0
+    pasta_alpha: float = 3.0
+    pasta_beta: float = 0.25
+    pasta_k: float = 2.0
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
@@ -96,7 +105,7 @@ class AugmentConfig:
         if not 1 <= self.jpeg_quality_min <= 95:
             raise FsjaxError(f"augment config: field 'jpeg_quality_min' must be in [1, 95], "
                              f"got {self.jpeg_quality_min!r}")
-        for name in ("flip_prob", "blur_prob", "jpeg_prob"):
+        for name in ("flip_prob", "blur_prob", "jpeg_prob", "pasta_prob"):
             if getattr(self, name) > 1:
                 raise FsjaxError(f"augment config: field '{name}' is a probability in [0, 1], "
                                  f"got {getattr(self, name)!r}")
@@ -299,6 +308,29 @@ def jpeg_quantise(image: jax.Array, quality) -> jax.Array:
     return rgb[:height, :width]
 
 
+def amplitude_noise_scale(height: int, width: int, alpha, beta, k) -> jax.Array:
+    """``(H, W)``: PASTA's noise standard deviation ``(alpha * r) ** k + beta`` per frequency of
+    ``jnp.fft.fft2``'s layout, r the frequency's distance from DC over the largest one."""
+    fy = jnp.fft.fftfreq(height)[:, None]
+    fx = jnp.fft.fftfreq(width)[None, :]
+    radius = jnp.sqrt(fy ** 2 + fx ** 2)
+    return (alpha * radius / jnp.max(radius)) ** k + beta
+
+
+def perturb_amplitude_spectrum(key: jax.Array, image: jax.Array, alpha=3.0, beta=0.25,
+                               k=2.0) -> jax.Array:
+    """PASTA (Chattopadhyay et al., "PASTA: Proportional Amplitude Spectrum Augmentation for
+    Synthetic-to-Real Domain Generalization", ICCV 2023): each channel's Fourier amplitudes
+    times ``N(1, sigma(f))``, sigma growing with the spatial frequency
+    (:func:`amplitude_noise_scale`), phases kept. Rendered frames carry too little and too
+    regular fine detail; this varies it, while the phase keeps where the edges are."""
+    height, width = image.shape[:2]
+    spectrum = jnp.fft.fft2(image, axes=(0, 1))
+    scale = amplitude_noise_scale(height, width, alpha, beta, k)[:, :, None]
+    factor = 1.0 + scale * jax.random.normal(key, spectrum.shape, jnp.float32)
+    return jnp.real(jnp.fft.ifft2(spectrum * factor, axes=(0, 1))).astype(jnp.float32)
+
+
 def _photometric_extras(key: jax.Array, image: jax.Array, cfg: AugmentConfig) -> jax.Array:
     """The beyond-the-paper photometric ops that are on in ``cfg``, in a fixed order."""
     keys = iter(jax.random.split(key, 8))
@@ -361,6 +393,12 @@ def augment(key: jax.Array, image: jax.Array, label: jax.Array,
                            zoom=zoom, flip=uniform() < cfg.flip_prob)
     image = warp_image(image, matrix)
     label = warp_label(label, matrix)
+    if cfg.pasta_prob > 0:
+        pasta_key, apply_key = jax.random.split(jax.random.fold_in(extra_key, 2))
+        perturbed = perturb_amplitude_spectrum(pasta_key, image, cfg.pasta_alpha, cfg.pasta_beta,
+                                               cfg.pasta_k)
+        apply = jax.random.uniform(apply_key, ()) < cfg.pasta_prob
+        image = jnp.where(apply, jnp.clip(perturbed, 0.0, 255.0), image)
 
     blur = uniform() < cfg.blur_prob
     sigma = jnp.where(blur, cfg.blur_sigma_max * uniform(), 0.0)
