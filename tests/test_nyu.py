@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import scipy.io
 
+from fsjax.data.dataset import IGNORE
 from fsjax.data.nyu import FLOOR, FLOOR_MAT
 from fsjax.data.spec import load_dataset
 from fsjax.errors import FsjaxError
@@ -78,3 +79,40 @@ def test_bad_options_and_files_are_one_line_errors(nyu_root, tmp_path_factory):
     (nyu_root / "splits.mat").unlink()
     with pytest.raises(FsjaxError, match="splits.mat: missing"):
         load_dataset(f"nyu:{nyu_root}", "test")
+
+
+def write_unlabelled_maps(nyu_root, mirror=True):
+    """h-0-0's test maps of frames 1 and 3: 1-based classes, 0 = unlabelled, mirrored left-right;
+    the three rightmost columns of the frame unlabelled."""
+    folder = nyu_root / "nyu_test_labels40"
+    folder.mkdir(exist_ok=True)
+    for n in (1, 3):
+        classes = cv2.imread(str(nyu_root / "nyu_labels40" / f"{n}.png"), cv2.IMREAD_UNCHANGED)
+        one_based = classes.astype(np.uint8) + 1
+        one_based[:, -3:] = 0
+        cv2.imwrite(str(folder / f"new_nyu_class40_{n + 1:04d}.png"),
+                    one_based[:, ::-1] if mirror else one_based)
+
+
+def test_unlabelled_ignore_leaves_nyus_unlabelled_pixels_out(nyu_root):
+    write_unlabelled_maps(nyu_root)
+    counted = load_dataset(f"nyu:{nyu_root}", "test")
+    ignored = load_dataset(f"nyu:{nyu_root}?unlabelled=ignore", "test")
+    assert ignored.names == counted.names
+    np.testing.assert_array_equal(ignored.frames, counted.frames)
+    assert (ignored.labels[:, :, -3:] == IGNORE).all()
+    np.testing.assert_array_equal(ignored.labels[:, :, :-3], counted.labels[:, :, :-3])
+    assert "unlabelled=ignore" in ignored.source
+    assert load_dataset(f"nyu:{nyu_root}?unlabelled=obstacle", "test").labels.max() == 1
+
+
+def test_unlabelled_ignore_refuses_what_it_cannot_check(nyu_root):
+    with pytest.raises(FsjaxError, match="nyu_test_labels40: missing"):
+        load_dataset(f"nyu:{nyu_root}?unlabelled=ignore", "test")
+    write_unlabelled_maps(nyu_root, mirror=False)  # not in the frame's orientation
+    with pytest.raises(FsjaxError, match="new_nyu_class40_0002.png: labelled pixels disagree"):
+        load_dataset(f"nyu:{nyu_root}?unlabelled=ignore", "test")
+    with pytest.raises(FsjaxError, match="test split only"):
+        load_dataset(f"nyu:{nyu_root}?unlabelled=ignore", "train")
+    with pytest.raises(FsjaxError, match="'unlabelled=maybe' must be one of obstacle, ignore"):
+        load_dataset(f"nyu:{nyu_root}?unlabelled=maybe", "test")

@@ -7,19 +7,26 @@ split file ``splits.mat`` of ``h-0-0/nyuv2-meta-data``)::
     ROOT/nyu_images/N.jpg      RGB, 640x480, N = 0..1448
     ROOT/nyu_labels40/N.png    40-class labels, 0-based (0 wall, 1 floor, ..., 19 floor mat)
     ROOT/splits.mat            trainNdxs (795) and testNdxs (654), 1-based frame numbers
+    ROOT/nyu_test_labels40/new_nyu_class40_NNNN.png   optional: the test frames' labels of
+                               h-0-0/nyuv2-meta-data (NNNN = N + 1; 1-based, 0 = unlabelled,
+                               mirrored left-right), for ``unlabelled="ignore"``
 
 Getting it (about 70 MB; keep it outside the repository)::
 
     git clone --depth 1 https://github.com/markshih91/refinenet_pytorch /tmp/refinenet
     mkdir -p ~/data/nyu && mv /tmp/refinenet/data/nyu_images /tmp/refinenet/data/nyu_labels40 ~/data/nyu/
     curl -L -o ~/data/nyu/splits.mat https://github.com/h-0-0/nyuv2-meta-data/raw/HEAD/splits.mat
-    fsjax eval --checkpoint RUN --data "nyu:$HOME/data/nyu?min_floor=0.05" --split test
+    mkdir -p ~/data/nyu/nyu_test_labels40 && curl -L https://github.com/h-0-0/nyuv2-meta-data/raw/HEAD/test_labels_40/nyuv2_test_class40.tgz | tar xz -C ~/data/nyu/nyu_test_labels40
+    fsjax eval --checkpoint RUN --data "nyu:$HOME/data/nyu?min_floor=0.05&unlabelled=ignore" --split test
 
 Free space is the floor class (plus floor mats with ``floor_mat=True``); every other class is
-an obstacle. These label maps fold NYU's unlabelled pixels into "otherprop" (39), so they count
-as obstacles here (checked against the 1-based test labels of h-0-0/nyuv2-meta-data, which
-are mirrored left-right and keep 0 = unlabelled). NYU has no validation split: "val" reads
-the test frames.
+an obstacle. The ``nyu_labels40`` maps fold NYU's unlabelled pixels (17 % of the test frames'
+pixels) into "otherprop" (39), so by default they count as obstacles. With
+``unlabelled="ignore"`` the test split reads h-0-0's test labels instead, which keep
+0 = unlabelled, and those pixels become ``IGNORE`` (left out of the metrics, as NYU's
+benchmarks score); they are checked to agree with ``nyu_labels40`` on every labelled pixel.
+h-0-0 has no such maps of the train frames. NYU has no validation split: "val" reads the
+test frames.
 """
 
 from __future__ import annotations
@@ -29,17 +36,21 @@ from typing import Optional
 
 import numpy as np
 
-from fsjax.data.dataset import FREE, OBSTACLE, SPLITS, Dataset
+from fsjax.data.dataset import FREE, IGNORE, OBSTACLE, SPLITS, Dataset
 from fsjax.data.decode import decode_pairs
-from fsjax.data.files import pair_by_stem, raise_if_problems, relative_to
+from fsjax.data.files import Pair, pair_by_stem, raise_if_problems, relative_to
 from fsjax.errors import FsjaxError
 
 FLOOR, FLOOR_MAT = 1, 19
 CLASSES = 40
+UNLABELLED = 255  # the class value read_unlabelled_class_map gives NYU's unlabelled pixels
+UNLABELLED_CHOICES = ("obstacle", "ignore")
+TEST_LABELS = "nyu_test_labels40"
 
 
 def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
-             min_floor: float = 0.0, n: Optional[int] = None) -> Dataset:
+             min_floor: float = 0.0, n: Optional[int] = None,
+             unlabelled: str = "obstacle") -> Dataset:
     """One official split of NYU Depth V2's labelled frames as a :class:`Dataset`.
 
     Args:
@@ -50,6 +61,8 @@ def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
         leave out frames that show hardly any floor.
       n: keep ``n`` of the frames left, evenly spaced in frame order (frames are numbered
         scene by scene, so this spreads a small set over the split's scenes); None = all.
+      unlabelled: "obstacle" (what ``nyu_labels40`` says) or "ignore" (test and val only:
+        read ``ROOT/nyu_test_labels40``, module docstring).
 
     Raises:
       FsjaxError: bad split or option, or listing every problem with the files.
@@ -60,6 +73,12 @@ def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
         raise FsjaxError(f"nyu: option 'min_floor={min_floor}' must be in [0, 1)")
     if n is not None and n < 1:
         raise FsjaxError(f"nyu: option 'n={n}' must be a positive integer")
+    if unlabelled not in UNLABELLED_CHOICES:
+        raise FsjaxError(f"nyu: option 'unlabelled={unlabelled}' must be one of "
+                         f"{', '.join(UNLABELLED_CHOICES)}")
+    if unlabelled == "ignore" and split == "train":
+        raise FsjaxError("nyu: option 'unlabelled=ignore' is for the test split only (h-0-0's "
+                         "labels that keep NYU's unlabelled pixels cover the test frames)")
     root = Path(root).expanduser().resolve()
     where = f"nyu dataset {root}"
     if not root.is_dir():
@@ -76,8 +95,11 @@ def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
     decoded = decode_pairs(pairs, read_class_map, show, problems, description=f"nyu {split}")
     raise_if_problems(where, problems)
     frames, classes = decoded
+    if unlabelled == "ignore":
+        classes = _with_unlabelled(root, pairs, classes, show)
     table = np.full(256, OBSTACLE, np.uint8)
     table[[FLOOR, FLOOR_MAT] if floor_mat else [FLOOR]] = FREE
+    table[UNLABELLED] = IGNORE
     labels = table[classes]
     keep = (labels == FREE).mean(axis=(1, 2)) >= min_floor
     if n is not None:
@@ -92,7 +114,31 @@ def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
         array.setflags(write=False)
     names = tuple(p.name for p, k in zip(pairs, keep) if k)
     options = f"?floor_mat={int(floor_mat)}&min_floor={min_floor:g}" + (f"&n={n}" if n else "")
+    options += "&unlabelled=ignore" if unlabelled == "ignore" else ""
     return Dataset(frames, labels, names, f"nyu:{root}{options} [{split}]")
+
+
+def _with_unlabelled(root: Path, pairs: list[Pair], classes: np.ndarray, show) -> np.ndarray:
+    """``classes`` of the test frames ``pairs`` with NYU's unlabelled pixels as ``UNLABELLED``,
+    from ``ROOT/nyu_test_labels40``; every problem (missing file, labels that disagree) raised."""
+    folder = root / TEST_LABELS
+    if not folder.is_dir():
+        raise FsjaxError(f"{folder}: missing; option 'unlabelled=ignore' reads h-0-0's test "
+                         f"labels there (fsjax.data.nyu's docstring says how to get them)")
+    labelled = [Pair(p.name, p.frame, folder / f"new_nyu_class40_{int(p.name) + 1:04d}.png")
+                for p in pairs]
+    problems = [f"{show(p.mask)}: missing" for p in labelled if not p.mask.is_file()]
+    raise_if_problems(f"nyu dataset {root}", problems)
+    decoded = decode_pairs(labelled, read_unlabelled_class_map, show, problems,
+                           description="nyu unlabelled")
+    raise_if_problems(f"nyu dataset {root}", problems)
+    with_unlabelled = decoded[1]
+    known = with_unlabelled != UNLABELLED
+    disagree = np.flatnonzero(np.any(known & (with_unlabelled != classes), axis=(1, 2)))
+    raise_if_problems(f"nyu dataset {root}", [
+        f"{show(labelled[i].mask)}: labelled pixels disagree with {show(pairs[i].mask)}"
+        for i in disagree])
+    return with_unlabelled
 
 
 def _split_frames(root: Path, split: str) -> list[int]:
@@ -118,3 +164,15 @@ def read_class_map(raw: np.ndarray) -> tuple[Optional[np.ndarray], Optional[str]
     if raw.max() >= CLASSES:
         return None, f"class value {int(raw.max())} above {CLASSES - 1} (NYU40, 0-based)"
     return raw, None
+
+
+def read_unlabelled_class_map(raw: np.ndarray) -> tuple[Optional[np.ndarray], Optional[str]]:
+    """One of h-0-0's test label maps (1-based, 0 = unlabelled, mirrored left-right) as
+    ``(H, W) uint8`` 0-based classes in the frame's orientation, unlabelled = ``UNLABELLED``."""
+    if raw.ndim != 2 or raw.dtype != np.uint8:
+        return None, (f"label map of shape {raw.shape} and type {raw.dtype}; expected a "
+                      f"single-channel 8-bit PNG of classes 0-{CLASSES} (0 = unlabelled)")
+    if raw.max() > CLASSES:
+        return None, f"class value {int(raw.max())} above {CLASSES} (NYU40, 1-based)"
+    mirrored = np.ascontiguousarray(raw[:, ::-1])
+    return np.where(mirrored == 0, UNLABELLED, mirrored - 1).astype(np.uint8), None

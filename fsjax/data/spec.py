@@ -10,7 +10,8 @@
 * ``nyu:PATH`` - NYU Depth V2's labelled frames, official split, free space = floor
   (:mod:`fsjax.data.nyu`); ``nyu:PATH?floor_mat=1&min_floor=0.05`` also frees floor mats and
   keeps only frames with at least 5 % floor; ``n=50`` keeps 50 of them, evenly spaced (a
-  small "own data" training set).
+  small "own data" training set); ``unlabelled=ignore`` (test split) leaves NYU's
+  unlabelled pixels out of the metrics.
 * ``synthetic`` - procedural scenes rendered on the fly (:mod:`fsjax.data.synthetic`);
   ``synthetic:?seed=1&n=200&width=480&height=360&blur=1``: ``n`` frames per split (default
   64 train, 16 val/test), each split drawn from its own seeds; ``blur=1`` adds motion blur,
@@ -69,7 +70,7 @@ def _camvid(location: str, options: Mapping[str, str], split: str) -> Dataset:
 def _nyu(location: str, options: Mapping[str, str], split: str) -> Dataset:
     from fsjax.data.nyu import load_nyu
 
-    _check_options("nyu", options, ("floor_mat", "min_floor", "n"))
+    _check_options("nyu", options, ("floor_mat", "min_floor", "n", "unlabelled"))
     floor_mat = options.get("floor_mat", "0")
     if floor_mat not in ("0", "1"):
         raise FsjaxError(f"nyu: option 'floor_mat={floor_mat}' must be 0 or 1")
@@ -82,7 +83,7 @@ def _nyu(location: str, options: Mapping[str, str], split: str) -> Dataset:
     if n is not None and not n.isdigit():
         raise FsjaxError(f"nyu: option 'n={n}' must be a positive integer, e.g. n=50")
     return load_nyu(_required_path("nyu", location), split, floor_mat == "1", min_floor,
-                    int(n) if n is not None else None)
+                    int(n) if n is not None else None, options.get("unlabelled", "obstacle"))
 
 
 def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset:
@@ -118,7 +119,7 @@ LOADERS: dict[str, Callable[[str, Mapping[str, str], str], Dataset]] = {
     "synthetic": _synthetic,
 }
 USAGE = ("folder:PATH[?holdout=P], camvid:PATH[?free=3,4&holdout=P], "
-         "nyu:PATH[?floor_mat=1&min_floor=0.05&n=50], synthetic[:?seed=S&n=N&width=W&height=H]")
+         "nyu:PATH[?floor_mat=1&min_floor=0.05&n=50&unlabelled=ignore], synthetic[:?seed=S&n=N&width=W&height=H]")
 
 
 def load_dataset(spec: str, split: str = "train") -> Dataset:
