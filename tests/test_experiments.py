@@ -7,7 +7,10 @@ import math
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
+
+from fsjax.data.dataset import Dataset
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
@@ -138,3 +141,27 @@ def test_dropoff_seeds_have_dropoffs():
     for seed in seeds:
         scene, _ = synthetic.sample_scene(seed)
         assert bool(scene.drop_valid) or bool(scene.hole_valid.any())
+
+
+def test_position_prior_scores_a_fixed_mask_like_fsjax_eval(tmp_path, capsys):
+    prior = load("position_prior")
+    labels = np.zeros((3, 12, 8), np.uint8)
+    labels[:, 8:] = 1                                   # free: the bottom third
+    labels[0, 8:, :2] = 255                             # unlabelled in one frame
+    frequency = prior.free_frequency(labels)
+    assert frequency[8:].min() == 1.0 and frequency[:8].max() == 0.0
+    mask = prior.prior_mask(frequency, 24, 16, 0.5)     # resized to another frame size
+    assert mask[17:].all() and not mask[:15].any()
+    everywhere = prior.prior_mask(np.ones((12, 8), np.float32), 24, 16, 0.5)
+    assert not everywhere[:8].any() and everywhere[8:].all()  # the cropped top third: never free
+    frame_labels = np.zeros((2, 24, 16), np.uint8)
+    frame_labels[:, 16:] = 1
+    half = Dataset(np.zeros((2, 24, 16, 3), np.uint8), frame_labels, ("a", "b"), "t")
+    exact = prior.score(frequency, [half], 0.5)
+    assert exact["iou_free"] > 0.85 and exact["false_free"] < 0.05
+    frame_labels = frame_labels.copy()
+    frame_labels[1] = 0                                  # the second frame: no floor at all
+    wrong = prior.score(frequency, [Dataset(half.frames, frame_labels, ("a", "b"), "t")], 0.5)
+    assert wrong["iou_free"] < 0.6 * exact["iou_free"] and wrong["false_free_bottom"] > 0.4
+    assert prior.main(["--data", f"folder:{tmp_path}/missing"]) == 2
+    assert "position_prior:" in capsys.readouterr().err
