@@ -6,6 +6,7 @@ FSJAX_REQUIRE_ASSETS=1 (CI installs it with the dev extra).
 """
 
 import array
+import functools
 import math
 import os
 import random
@@ -103,19 +104,21 @@ class CameraSide:
         self.info_pub = self.node.create_publisher(CameraInfo, "/test_camera/camera_info",
                                                    reliable)
         self.received = {"points": {}, "scan": {}, "freespace": {}, "grid": {}}
-        self.arrivals = []  # (output, stamp, images sent so far, arrival time)
-        self.sent = 0
+        # (output, frame stamp, when the node published it: DDS source time, ns since the epoch)
+        self.arrivals = []
         for name, kind in (("points", PointCloud2), ("scan", LaserScan),
                            ("freespace", Image), ("grid", OccupancyGrid)):
             self.node.create_subscription(kind, f"/{node_name}/{name}",
-                                          lambda msg, name=name: self._got(name, msg), reliable)
+                                          functools.partial(self._got, name), reliable)
         self.info = self.info_message(K)
         self.node.create_timer(0.2, lambda: self.info_pub.publish(self.info))
 
-    def _got(self, name, msg):
+    def _got(self, name, msg, info):
+        # The publish time, not the time this test handles the answer: under load the test's
+        # executor runs late, and an answer published mid-flood would look like a late one.
         stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
         self.received[name][stamp] = msg
-        self.arrivals.append((name, stamp, self.sent, time.monotonic()))
+        self.arrivals.append((name, stamp, info["source_timestamp"]))
 
     def info_message(self, k, width=WIDTH, height=HEIGHT):
         info = self.CameraInfo()
@@ -158,7 +161,6 @@ class CameraSide:
 
     def send(self, msg):
         self.image_pub.publish(msg)
-        self.sent += 1
 
     def answered(self, stamp):
         return all(stamp in by_stamp for by_stamp in self.received.values())
@@ -383,24 +385,25 @@ def test_a_flood_is_dropped_not_queued(ros):
     before = node.totals()
     frames = [scene(k) for k in range(4)]
     camera.arrivals.clear()
-    camera.sent = 0
     start, stamps = time.time_ns(), []
     for k in range(100):  # 200 Hz
         stamps.append(time.time_ns())
         camera.send(camera.image_message(frames[k % 4], stamps[-1]))
         camera.spin(0.005)
+    flood_over = time.time_ns()
     camera.spin_until(lambda: camera.answered(stamps[-1]), 60, "the answer to the last frame",
                       node.process)
     camera.spin(2.5)  # the next stats lines
     after = node.totals()
-    answers = [(stamp, sent) for name, stamp, sent, _ in camera.arrivals
+    answers = [(stamp, published) for name, stamp, published in camera.arrivals
                if name == "points" and stamp >= start]
     got = [stamp for stamp, _ in answers]
     assert got == sorted(set(got)), "published stamps must increase"
     assert len(got) < 100, "a node slower than 200 Hz must drop frames"
     # Latest-first: once the flood is over, at most the frame in flight and the newest one are
     # still answered (a queueing node would still be working through the backlog).
-    assert sum(sent == 100 for _, sent in answers) <= 2
+    assert all(published > 0 for _, published in answers), "the middleware gives publish times"
+    assert sum(published > flood_over for _, published in answers) <= 2
     received, published, dropped, rejected = (a - b for a, b in zip(after, before))
     assert rejected == 0 and published == len(got)
     assert dropped >= 1 and received == published + dropped
