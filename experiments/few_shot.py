@@ -7,7 +7,8 @@ then the final weights (the EMA where the recipe keeps one) scored on the real s
 The synthetic checkpoint itself (N = 0) is scored too. Runs resume: a finished run is only
 re-scored from the cache, an unfinished one continues with ``--resume``.
 
-    python experiments/few_shot.py --init /work/runs/syn/after --nyu $HOME/data/nyu
+    python experiments/few_shot.py --init /work/runs/syn/after --nyu $HOME/data/nyu \
+        --test-data "nyu:$HOME/data/nyu?min_floor=0.05&unlabelled=ignore"
     python experiments/few_shot.py --init runs/synthetic --nyu $HOME/data/nyu --frames 5 20 100 \
         --epochs 4 --samples-per-epoch 200
     python experiments/few_shot.py --quick            # smoke run on tiny synthetic data
@@ -33,6 +34,8 @@ def parse_args(argv):
     parser.add_argument("--init", help="checkpoint trained on synthetic scenes (required unless --quick)")
     parser.add_argument("--nyu", default=str(Path.home() / "data" / "nyu"), help="NYU Depth V2 folder")
     parser.add_argument("--data", help="real set's spec without n= (default: nyu:NYU?min_floor=0.05)")
+    parser.add_argument("--test-data", help="spec scored on its test split (default: --data; e.g. "
+                        "nyu:NYU?min_floor=0.05&unlabelled=ignore, which only a test split takes)")
     parser.add_argument("--frames", type=int, nargs="+", default=[5, 20, 100], help="N real train frames")
     parser.add_argument("--pretrained", default=str(common.PRETRAINED), help="ImageNet .tflite")
     parser.add_argument("--seed", type=int, default=0)
@@ -87,14 +90,14 @@ def main(argv=None) -> int:
 
     if args.quick:
         spec, test_spec, init = quick_setup(args)
-        test_split = "test"
+        test_spec, test_split = args.test_data or test_spec, "test"
     else:
         if not args.init:
             print("few_shot: --init CHECKPOINT (a model trained on synthetic scenes) is required",
                   file=sys.stderr)
             return 2
         spec = args.data or f"nyu:{args.nyu}?min_floor=0.05"
-        test_spec, test_split, init = spec, "test", args.init
+        test_spec, test_split, init = args.test_data or spec, "test", args.init
     try:
         test = load_dataset(test_spec, test_split)
     except FsjaxError as error:
@@ -117,8 +120,10 @@ def main(argv=None) -> int:
     for n in args.frames:
         for start, flags in starts.items():
             run = runs / budget / f"seed{args.seed}" / start.lower().replace(" ", "_") / f"n{n}"
-            key = f"{spec}|{n}|{budget}|{args.seed}|{start}|{init if flags else args.pretrained}"
-            if key not in scores:
+            # the scored set is in the key: the same run scored another way is another entry
+            key = (f"{spec}|{n}|{budget}|{args.seed}|{start}|{init if flags else args.pretrained}"
+                   f"|{test_spec}")
+            if key not in scores:  # train_run returns at once for a finished run
                 run_args = copy.copy(args)
                 if flags:
                     run_args.pretrained = ""  # --init brings the backbone with it
@@ -132,8 +137,9 @@ def main(argv=None) -> int:
         f"scenes) at {args.epochs} epochs x {args.samples_per_epoch} frames, batch "
         f"{args.batch_size}, size {args.size}, seed {args.seed}, the default (robust) recipe, no "
         f"validation during training, starting from the ImageNet backbone or from `{init}` (trained "
-        f"on synthetic scenes only); scored on its {test_split} split ({len(test)} frames, native "
-        "resolution), final weights. The first row is the synthetic checkpoint itself.", "",
+        f"on synthetic scenes only); scored on the {test_split} split of `{test_spec}` ({len(test)} "
+        "frames, native resolution), final weights. The first row is the synthetic checkpoint "
+        "itself.", "",
         text, "", common.provenance("few_shot.py", argv)])
     common.write_section(Path(args.results), args.section, body)
     return 0

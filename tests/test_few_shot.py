@@ -45,3 +45,19 @@ def test_quick_run_trains_both_starts_and_resumes(tmp_path):
     stamp = (runs / "scores.json").stat().st_mtime_ns
     assert few_shot.main(["--quick", "--runs", str(runs), "--results", str(results)]) == 0
     assert (runs / "scores.json").stat().st_mtime_ns == stamp  # cached: nothing retrained
+
+
+def test_another_test_set_is_scored_without_retraining(tmp_path):
+    """--test-data scores the same runs on another set: new cache entries, no new training."""
+    few_shot = load()
+    results, runs = tmp_path / "RESULTS.md", tmp_path / "runs"
+    assert few_shot.main(["--quick", "--runs", str(runs), "--results", str(results)]) == 0
+    trained = sorted((runs / "1x4b2s32").rglob("*"))
+    stamps = {p: p.stat().st_mtime_ns for p in trained if p.is_file()}
+    other = "synthetic:?seed=9&width=64&height=48&n=4"
+    argv = ["--quick", "--runs", str(runs), "--results", str(results), "--test-data", other]
+    assert few_shot.main(argv) == 0
+    scores = json.loads((runs / "scores.json").read_text())
+    assert len(scores) == 6 and sum(key.endswith(other) for key in scores) == 3
+    assert f"test split of `{other}`" in results.read_text()
+    assert {p: p.stat().st_mtime_ns for p in trained if p.is_file()} == stamps
