@@ -15,7 +15,8 @@
 * ``synthetic`` - procedural scenes rendered on the fly (:mod:`fsjax.data.synthetic`);
   ``synthetic:?seed=1&n=200&width=480&height=360&blur=1``: ``n`` frames per split (default
   64 train, 16 val/test), each split drawn from its own seeds; ``blur=1`` adds motion blur,
-  ``fixed_camera=1`` uses the default camera for every frame.
+  ``fixed_camera=1`` uses the default camera for every frame; ``photos=DIR`` dresses floors,
+  walls and furniture in patches of the photographs in DIR (:mod:`fsjax.data.synthetic.photos`).
 
 Options follow a ``?`` as ``key=value`` pairs joined by ``&``. A new scheme is one entry in
 ``LOADERS``: a function ``(location, options, split) -> Dataset``.
@@ -90,7 +91,7 @@ def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset
     # Imported here: the renderer pulls in fsjax.geometry, which the file readers do not need.
     from fsjax.data.synthetic import load_synthetic
 
-    known = ("seed", "n", "width", "height", "blur", "fixed_camera")
+    known = ("seed", "n", "width", "height", "blur", "fixed_camera", "photos")
     _check_options("synthetic", options, known)
     if location:
         raise FsjaxError(f"synthetic: takes no path, only options, e.g. "
@@ -109,7 +110,19 @@ def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset
     return load_synthetic(split, seed=values.get("seed", 0), n=values.get("n"),
                           width=values.get("width", 480), height=values.get("height", 360),
                           motion_blur=bool(values.get("blur", 0)),
-                          fixed_camera=bool(values.get("fixed_camera", 0)))
+                          fixed_camera=bool(values.get("fixed_camera", 0)),
+                          photos=_photo_folder(options.get("photos")))
+
+
+def _photo_folder(folder: str | None) -> str | None:
+    """``photos=DIR``'s folder, resolved (so the render cache keys on the folder itself)."""
+    if folder is None:
+        return None
+    from fsjax.data.synthetic.photos import load_bank
+
+    resolved = str(Path(folder).expanduser().resolve())
+    load_bank(resolved)  # a missing or empty folder fails here, naming it
+    return resolved
 
 
 LOADERS: dict[str, Callable[[str, Mapping[str, str], str], Dataset]] = {

@@ -139,7 +139,7 @@ def cameras(configs: Sequence[CameraConfig]) -> geometry.Camera:
 
 
 def render_batch(seeds: Sequence, width: int = 480, height: int = 360, motion_blur: bool = False,
-                 boundary: bool = True, fixed_camera: bool = False
+                 boundary: bool = True, fixed_camera: bool = False, photos: str | None = None
                  ) -> tuple[RenderedFrame, list[CameraConfig], Scene]:
     """Sample one scene per seed (host) and render them all (device, one jitted call).
 
@@ -149,12 +149,14 @@ def render_batch(seeds: Sequence, width: int = 480, height: int = 360, motion_bl
       motion_blur: average three sub-frames of a moving camera.
       boundary: also compute the true boundary (``frames.boundary``; else None).
       fixed_camera: the default camera for every frame (:func:`sample_scene`).
+      photos: a folder of photographs whose patches dress the scenes (:func:`sample_scene`).
 
     Returns:
       ``(frames, camera_configs, scenes)``: a batched :class:`RenderedFrame` (device arrays), the
       ``B`` camera configs, and the batched :class:`Scene` (NumPy).
     """
-    sampled = [sample_scene(seed, width, height, motion_blur, fixed_camera) for seed in seeds]
+    sampled = [sample_scene(seed, width, height, motion_blur, fixed_camera, photos)
+               for seed in seeds]
     scenes = stack([s for s, _ in sampled])
     configs = [c for _, c in sampled]
     frames = render(scenes, cameras(configs), width=width, height=height,

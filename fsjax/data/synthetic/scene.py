@@ -59,6 +59,9 @@ class Scene(NamedTuple):
     light, ``ambient ()``, ``gain ()``, ``tint (3,)``, ``noise_sigma ()`` (0-255 units),
     ``noise_seed () uint32``, ``blur_shift ()`` metres forward between sub-frames,
     ``blur_yaw ()`` radians between sub-frames.
+    Photo textures (:mod:`fsjax.data.synthetic.photos`): ``photos (P, S, S, 3)`` patches in
+    [0, 1] (a single black texel when the scene has none), ``box_photo (B,) int32`` the patch a
+    box wears (-1: its own material), ``floor_photo () bool`` the floor wears patch 0.
     """
 
     box_center: np.ndarray
@@ -115,6 +118,9 @@ class Scene(NamedTuple):
     noise_seed: np.ndarray
     blur_shift: np.ndarray
     blur_yaw: np.ndarray
+    photos: np.ndarray
+    box_photo: np.ndarray
+    floor_photo: np.ndarray
 
 
 def make_scene(boxes: Sequence[dict] = (), holes: Sequence[dict] = (), dropoff: dict | None = None,
@@ -216,7 +222,8 @@ def make_scene(boxes: Sequence[dict] = (), holes: Sequence[dict] = (), dropoff: 
         light_dir=sun / np.linalg.norm(sun), ambient=f32(look["ambient"]),
         gain=f32(look["gain"]), tint=f32(look["tint"]), noise_sigma=f32(look["noise_sigma"]),
         noise_seed=np.asarray(look["noise_seed"], np.uint32), blur_shift=f32(look["blur_shift"]),
-        blur_yaw=f32(look["blur_yaw"]))
+        blur_yaw=f32(look["blur_yaw"]), photos=np.zeros((1, 1, 1, 3), np.float32),
+        box_photo=np.full(MAX_BOXES, -1, np.int32), floor_photo=np.asarray(False))
 
 
 def rect_corners(center, half, yaw) -> np.ndarray:

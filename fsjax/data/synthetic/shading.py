@@ -11,6 +11,8 @@ here changes a label.
   ceiling point lights with inverse-square fall-off; the ceiling shows the light panels.
 * Glossy floors mirror boxes, ceiling and lights (Fresnel-weighted, fading with distance,
   a stand-in for a rough reflection).
+* Photo patches (``Scene.photos``, :mod:`~fsjax.data.synthetic.photos`) replace the floor's or a
+  box's material where the scene says so; light and shadow apply to them as to any material.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from fsjax.data.synthetic.photos import PHOTO_METRES, photo_texel
 from fsjax.data.synthetic.raycast import map_rays, rotate, to_local, upward_hit
 from fsjax.data.synthetic.scene import (BOX, CEILING, FLOOR, LOWER_FLOOR, PIT_BOTTOM, PIT_WALL,
                                         SKY, WINDOW, Scene)
@@ -160,6 +163,15 @@ def floor_albedo(xy, footprint, scene: Scene, chunk):
         return run
 
     floor = jax.lax.switch(scene.floor_kind, [branch(m) for m in _FLOOR_MATERIALS])
+
+    def photo_floor():  # patch 0 instead of the material, fading to its mean colour far away
+        q = rotate(xy + scene.floor_offset, scene.floor_angle)
+        texel = photo_texel(scene.photos, 0, q[:, 0], q[:, 1])
+        texel_m = PHOTO_METRES / scene.photos.shape[1]
+        far = jnp.clip(footprint / (4.0 * texel_m) - 0.25, 0.0, 1.0)[:, None]
+        return (1.0 - far) * texel + far * jnp.mean(scene.photos[0], axis=(0, 1))
+
+    floor = jax.lax.cond(scene.floor_photo, photo_floor, lambda: floor)
     rugs = lambda: map_rays(lambda a: _rug_pixel(*a, scene), (xy, footprint, floor), chunk)  # noqa: E731
     return jax.lax.cond(jnp.any(scene.rug_valid), rugs,
                         lambda: (floor, jnp.zeros(floor.shape[:1], bool)))
@@ -195,6 +207,15 @@ def _box_albedo(p, normal, box, scene: Scene):
     mullion = (jnp.abs(a) > 0.93) | (jnp.abs(b) > 0.9) | (jnp.abs(a) < 0.02) | (jnp.abs(b) < 0.03)
     window = jnp.where(mullion, scene.base_color * 0.8, scene.sky_color * (1.4 + 0.3 * noise))
     rgb = jnp.stack([paint, wood, fabric, metal, window])[material]
+    # A photo patch (synthetic:?photos=DIR) over the material, baseboards and windows kept. On
+    # an upright face one of the box's local x/y is constant, so their sum runs along it.
+    photo_index = scene.box_photo[box]
+    photo = photo_texel(scene.photos, jnp.maximum(photo_index, 0),
+                        jnp.where(horizontal, local[0], local[0] + local[1]),
+                        jnp.where(horizontal, local[1], p[2]))
+    wears_photo = (photo_index >= 0) & (material != WINDOW)
+    wears_photo &= horizontal | (p[2] >= scene.box_base[box])
+    rgb = jnp.where(wears_photo, photo, rgb)
     return rgb, (material == WINDOW) & ~mullion
 
 
