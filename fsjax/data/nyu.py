@@ -96,7 +96,7 @@ def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
     raise_if_problems(where, problems)
     frames, classes = decoded
     if unlabelled == "ignore":
-        classes = _with_unlabelled(root, pairs, classes, show)
+        classes = _with_unlabelled(root, pairs, classes, show, where)
     table = np.full(256, OBSTACLE, np.uint8)
     table[[FLOOR, FLOOR_MAT] if floor_mat else [FLOOR]] = FREE
     table[UNLABELLED] = IGNORE
@@ -118,9 +118,11 @@ def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
     return Dataset(frames, labels, names, f"nyu:{root}{options} [{split}]")
 
 
-def _with_unlabelled(root: Path, pairs: list[Pair], classes: np.ndarray, show) -> np.ndarray:
+def _with_unlabelled(root: Path, pairs: list[Pair], classes: np.ndarray, show, where: str
+                     ) -> np.ndarray:
     """``classes`` of the test frames ``pairs`` with NYU's unlabelled pixels as ``UNLABELLED``,
-    from ``ROOT/nyu_test_labels40``; every problem (missing file, labels that disagree) raised."""
+    from ``ROOT/nyu_test_labels40``; every problem (missing file, labels that disagree) raised,
+    prefixed with ``where``."""
     folder = root / TEST_LABELS
     if not folder.is_dir():
         raise FsjaxError(f"{folder}: missing; option 'unlabelled=ignore' reads h-0-0's test "
@@ -128,14 +130,14 @@ def _with_unlabelled(root: Path, pairs: list[Pair], classes: np.ndarray, show) -
     labelled = [Pair(p.name, p.frame, folder / f"new_nyu_class40_{int(p.name) + 1:04d}.png")
                 for p in pairs]
     problems = [f"{show(p.mask)}: missing" for p in labelled if not p.mask.is_file()]
-    raise_if_problems(f"nyu dataset {root}", problems)
+    raise_if_problems(where, problems)
     decoded = decode_pairs(labelled, read_unlabelled_class_map, show, problems,
                            description="nyu unlabelled")
-    raise_if_problems(f"nyu dataset {root}", problems)
+    raise_if_problems(where, problems)
     with_unlabelled = decoded[1]
     known = with_unlabelled != UNLABELLED
     disagree = np.flatnonzero(np.any(known & (with_unlabelled != classes), axis=(1, 2)))
-    raise_if_problems(f"nyu dataset {root}", [
+    raise_if_problems(where, [
         f"{show(labelled[i].mask)}: labelled pixels disagree with {show(pairs[i].mask)}"
         for i in disagree])
     return with_unlabelled
