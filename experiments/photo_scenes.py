@@ -1,5 +1,5 @@
 """A picture of photo-dressed scenes (``synthetic:?photos=DIR``): the first training scenes of
-a seed, each rendered with and without the photo patches, true freespace outlined in green.
+a seed, each rendered with and without the photo patches, true freespace outlined (figures.outline).
 
     python experiments/photo_scenes.py --photos ../shared/data/camvid/train --out docs/synthetic_photos.png
 """
@@ -10,16 +10,8 @@ import argparse
 import sys
 from pathlib import Path
 
-
-def outlined(rgb, free):
-    """``rgb`` with the border of the ``free`` mask drawn in green."""
-    import cv2
-    import numpy as np
-
-    edge = cv2.morphologyEx(free, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
-    out = rgb.copy()
-    out[edge] = (0, 255, 0)
-    return out
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import figures  # noqa: E402  (its outline and grid: the README's other scene pictures)
 
 
 def main(argv=None) -> int:
@@ -45,13 +37,13 @@ def main(argv=None) -> int:
         print(f"photo_scenes: {error}", file=sys.stderr)
         return 2
     seeds = [split_seed(args.seed, "train", k) for k in range(args.frames)]
-    rows = []
+    tiles = []
     for photos in (None, str(Path(args.photos).resolve())):
         frames, _, _ = render_batch(seeds, args.width, args.height, boundary=False, photos=photos)
-        rows.append(np.concatenate([outlined(rgb, free) for rgb, free in
-                                    zip(np.asarray(frames.rgb), np.asarray(frames.free))], 1))
+        tiles += [figures.outline(rgb, free) for rgb, free in
+                  zip(np.asarray(frames.rgb), np.asarray(frames.free))]
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    visualize.write_png(args.out, np.concatenate(rows, 0))
+    visualize.write_png(args.out, figures.grid(tiles, args.frames, args.width))
     print(args.out)
     return 0
 
