@@ -100,3 +100,27 @@ def test_the_spec_takes_a_photo_folder_and_names_a_bad_one(photo_dir, tmp_path, 
                  f"synthetic:?n=2&photos={tmp_path / 'missing'}"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "missing" in err[0]
+
+
+def test_photo_floor_sets_the_share_of_floors_that_wear_a_patch(photo_dir):
+    seeds = [(0, 0, k) for k in range(12)]
+    floors = {share: syn.render_batch(seeds, W, H, boundary=False, photos=str(photo_dir),
+                                      photo_floor=share)[2].floor_photo
+              for share in (0.0, 0.5, 1.0)}
+    assert not floors[0.0].any() and floors[1.0].all() and 0 < floors[0.5].sum() < 12
+    boxes = [syn.render_batch(seeds[:4], W, H, boundary=False, photos=str(photo_dir),
+                              photo_floor=share)[2].box_photo for share in (0.0, 1.0)]
+    np.testing.assert_array_equal(*boxes)           # the boxes' patches do not move with it
+    data = load_dataset(f"synthetic:?n=2&width={W}&height={H}&photos={photo_dir}&photo_floor=0",
+                        "train")
+    assert "photo_floor=0" in data.source
+
+
+@pytest.mark.parametrize("options, message", [
+    ("photo_floor=0.2", "needs 'photos=DIR'"),
+    ("photos={dir}&photo_floor=1.5", "'photo_floor=1.5' must be a number from 0 to 1"),
+    ("photos={dir}&photo_floor=half", "'photo_floor=half' must be"),
+])
+def test_a_bad_photo_floor_is_named(photo_dir, options, message):
+    with pytest.raises(FsjaxError, match=message):
+        load_dataset(f"synthetic:?n=2&{options.format(dir=photo_dir)}", "train")

@@ -16,7 +16,9 @@
   ``synthetic:?seed=1&n=200&width=480&height=360&blur=1``: ``n`` frames per split (default
   64 train, 16 val/test), each split drawn from its own seeds; ``blur=1`` adds motion blur,
   ``fixed_camera=1`` uses the default camera for every frame; ``photos=DIR`` dresses floors,
-  walls and furniture in patches of the photographs in DIR (:mod:`fsjax.data.synthetic.photos`).
+  walls and furniture in patches of the photographs in DIR (:mod:`fsjax.data.synthetic.photos`),
+  the floor in half the scenes, or in a share ``photo_floor=P`` of them (0: walls and furniture
+  only).
 
 Options follow a ``?`` as ``key=value`` pairs joined by ``&``. A new scheme is one entry in
 ``LOADERS``: a function ``(location, options, split) -> Dataset``.
@@ -91,7 +93,7 @@ def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset
     # Imported here: the renderer pulls in fsjax.geometry, which the file readers do not need.
     from fsjax.data.synthetic import load_synthetic
 
-    known = ("seed", "n", "width", "height", "blur", "fixed_camera", "photos")
+    known = ("seed", "n", "width", "height", "blur", "fixed_camera", "photos", "photo_floor")
     _check_options("synthetic", options, known)
     if location:
         raise FsjaxError(f"synthetic: takes no path, only options, e.g. "
@@ -111,7 +113,24 @@ def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset
                           width=values.get("width", 480), height=values.get("height", 360),
                           motion_blur=bool(values.get("blur", 0)),
                           fixed_camera=bool(values.get("fixed_camera", 0)),
-                          photos=_photo_folder(options.get("photos")))
+                          photos=_photo_folder(options.get("photos")),
+                          **_photo_floor(options))
+
+
+def _photo_floor(options: Mapping[str, str]) -> dict[str, float]:
+    """``photo_floor=P``: the share of photo-dressed scenes whose floor wears a patch."""
+    if "photo_floor" not in options:
+        return {}
+    if "photos" not in options:
+        raise FsjaxError("synthetic: option 'photo_floor' needs 'photos=DIR'")
+    try:
+        share = float(options["photo_floor"])
+    except ValueError:
+        share = -1.0
+    if not 0.0 <= share <= 1.0:
+        raise FsjaxError(f"synthetic: option 'photo_floor={options['photo_floor']}' must be a "
+                         f"number from 0 to 1")
+    return {"photo_floor": share}
 
 
 def _photo_folder(folder: str | None) -> str | None:

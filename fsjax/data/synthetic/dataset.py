@@ -9,6 +9,7 @@ import numpy as np
 
 from fsjax.config import to_dict
 from fsjax.data.dataset import Dataset, SPLITS
+from fsjax.data.synthetic.photos import FLOOR_SHARE
 from fsjax.data.synthetic.rendering import render_batch
 from fsjax.data.synthetic.sampling import sample_scene
 from fsjax.errors import FsjaxError
@@ -26,10 +27,12 @@ DEFAULT_SIZES = {"train": 64, "val": 16, "test": 16}
 @functools.lru_cache(maxsize=4)
 def load_synthetic(split: str = "train", seed: int = 0, n: int | None = None, width: int = 480,
                    height: int = 360, motion_blur: bool = False, fixed_camera: bool = False,
-                   batch: int = 8, photos: str | None = None) -> Dataset:
+                   batch: int = 8, photos: str | None = None,
+                   photo_floor: float = FLOOR_SHARE) -> Dataset:
     """A :class:`~fsjax.data.Dataset` of ``n`` rendered frames (default DEFAULT_SIZES[split])
     with 0/1 labels (no ignore), some JPEG-compressed (:func:`jpeg_artefacts`); with ``photos``
-    (a folder of images) scenes wear their patches (:mod:`fsjax.data.synthetic.photos`); cached,
+    (a folder of images) scenes wear their patches (:mod:`fsjax.data.synthetic.photos`), their
+    floors with probability ``photo_floor``; cached,
     arrays read-only."""
     if split not in SPLITS:
         raise FsjaxError(f"synthetic: split {split!r} is not one of {', '.join(SPLITS)}")
@@ -38,7 +41,8 @@ def load_synthetic(split: str = "train", seed: int = 0, n: int | None = None, wi
     images, labels = [], []
     for start in range(0, n, batch):
         frames, _, _ = render_batch(seeds[start:start + batch], width, height, motion_blur,
-                                    boundary=False, fixed_camera=fixed_camera, photos=photos)
+                                    boundary=False, fixed_camera=fixed_camera, photos=photos,
+                                    photo_floor=photo_floor)
         images.append(np.asarray(frames.rgb))
         labels.append(np.asarray(frames.free))
     frames_np, labels_np = np.concatenate(images), np.concatenate(labels)
@@ -47,7 +51,9 @@ def load_synthetic(split: str = "train", seed: int = 0, n: int | None = None, wi
     labels_np.setflags(write=False)
     names = tuple(f"synthetic_{seed}_{split}_{i:05d}" for i in range(n))
     source = f"synthetic:?seed={seed}&n={n}&width={width}&height={height}"
-    source += f"&photos={photos} ({split})" if photos else f" ({split})"
+    if photos:
+        source += f"&photos={photos}" + ("" if photo_floor == FLOOR_SHARE else f"&photo_floor={photo_floor:g}")
+    source += f" ({split})"
     return Dataset(frames_np, labels_np, names, source)
 
 

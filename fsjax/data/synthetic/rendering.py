@@ -12,6 +12,7 @@ import numpy as np
 from fsjax import geometry
 from fsjax.config import CameraConfig
 from fsjax.data.synthetic.boundary import Boundary, scene_boundary
+from fsjax.data.synthetic.photos import FLOOR_SHARE
 from fsjax.data.synthetic.raycast import drivable, map_rays, ray_chunk, rotate, trace
 from fsjax.data.synthetic.sampling import sample_scene
 from fsjax.data.synthetic.scene import FLOOR, SKY, Scene, stack
@@ -139,7 +140,8 @@ def cameras(configs: Sequence[CameraConfig]) -> geometry.Camera:
 
 
 def render_batch(seeds: Sequence, width: int = 480, height: int = 360, motion_blur: bool = False,
-                 boundary: bool = True, fixed_camera: bool = False, photos: str | None = None
+                 boundary: bool = True, fixed_camera: bool = False, photos: str | None = None,
+                 photo_floor: float = FLOOR_SHARE
                  ) -> tuple[RenderedFrame, list[CameraConfig], Scene]:
     """Sample one scene per seed (host) and render them all (device, one jitted call).
 
@@ -150,12 +152,13 @@ def render_batch(seeds: Sequence, width: int = 480, height: int = 360, motion_bl
       boundary: also compute the true boundary (``frames.boundary``; else None).
       fixed_camera: the default camera for every frame (:func:`sample_scene`).
       photos: a folder of photographs whose patches dress the scenes (:func:`sample_scene`).
+      photo_floor: the probability that a dressed scene's floor wears a patch too.
 
     Returns:
       ``(frames, camera_configs, scenes)``: a batched :class:`RenderedFrame` (device arrays), the
       ``B`` camera configs, and the batched :class:`Scene` (NumPy).
     """
-    sampled = [sample_scene(seed, width, height, motion_blur, fixed_camera, photos)
+    sampled = [sample_scene(seed, width, height, motion_blur, fixed_camera, photos, photo_floor)
                for seed in seeds]
     scenes = stack([s for s, _ in sampled])
     configs = [c for _, c in sampled]

@@ -203,8 +203,8 @@ def _transform(parts, center, yaw):
 # --------------------------------------------------------------------------- scenes
 
 def sample_scene(seed, width: int = 480, height: int = 360, motion_blur: bool = False,
-                 fixed_camera: bool = False, photos: str | None = None
-                 ) -> tuple[Scene, CameraConfig]:
+                 fixed_camera: bool = False, photos: str | None = None,
+                 photo_floor: float = photo_lib.FLOOR_SHARE) -> tuple[Scene, CameraConfig]:
     """A random scene and camera, deterministic from ``seed`` (an int or a tuple of ints).
 
     With ``fixed_camera`` every scene is seen by the documented default camera
@@ -217,8 +217,8 @@ def sample_scene(seed, width: int = 480, height: int = 360, motion_blur: bool = 
     inside the walls and keep 0.8 m from the robot; rugs (free) may lie under furniture.
     ``motion_blur`` adds the sub-frame blur of a moving camera (:func:`render`'s
     ``sub_frames``); image-space blur is drawn either way. ``photos`` (a folder of images)
-    dresses the scene in photo patches (:func:`dress_in_photos`); everything else about the
-    scene stays as without it.
+    dresses the scene in photo patches (:func:`dress_in_photos`; its floor with probability
+    ``photo_floor``); everything else about the scene stays as without it.
     """
     rng = np.random.default_rng(seed)
     cam = sample_camera(rng, width, height)  # drawn either way, so scenes do not change
@@ -405,15 +405,17 @@ def sample_scene(seed, width: int = 480, height: int = 360, motion_blur: bool = 
         blur_yaw=math.radians(rng.uniform(-1.0, 1.0)) if motion_blur else 0.0)
     if photos is not None:
         scene = dress_in_photos(scene, photo_lib.load_bank(photos),
-                                np.random.default_rng([*np.atleast_1d(seed).tolist(), 23]))
+                                np.random.default_rng([*np.atleast_1d(seed).tolist(), 23]),
+                                photo_floor)
     return scene, cam
 
 
-def dress_in_photos(scene: Scene, bank, rng: np.random.Generator) -> Scene:
-    """``scene`` with photo patches from ``bank``: the floor wears patch 0 in FLOOR_SHARE of the
-    scenes, each box but windows wears patch 1 with probability BOX_SHARE. Drawn from ``rng``
-    alone, so the scene's geometry and its other looks do not change."""
+def dress_in_photos(scene: Scene, bank, rng: np.random.Generator,
+                    floor_share: float = photo_lib.FLOOR_SHARE) -> Scene:
+    """``scene`` with photo patches from ``bank``: the floor wears patch 0 with probability
+    ``floor_share``, each box but windows wears patch 1 with probability BOX_SHARE. Drawn from
+    ``rng`` alone, so the scene's geometry and its other looks do not change."""
     patches = photo_lib.draw_patches(bank, rng)
     wears = (rng.random(MAX_BOXES) < photo_lib.BOX_SHARE) & (scene.box_material != WINDOW)
     return scene._replace(photos=patches, box_photo=np.where(wears, 1, -1).astype(np.int32),
-                          floor_photo=np.asarray(rng.random() < photo_lib.FLOOR_SHARE))
+                          floor_photo=np.asarray(rng.random() < floor_share))
