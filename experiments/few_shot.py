@@ -132,7 +132,9 @@ def main(argv=None) -> int:
     text = table(rows)
     print(text)
     body = "\n".join([
-        "## Few-shot on real frames: synthetic start vs ImageNet start (issue 14)", "",
+        # the scored set in the heading: one section per protocol (--section), told apart
+        f"## Few-shot on real frames: synthetic start vs ImageNet start (issue 14), scored on "
+        f"`{test_spec}`", "",
         f"Each row but the first trains on N frames of `{spec}` (its train split, spread over its "
         f"scenes) at {args.epochs} epochs x {args.samples_per_epoch} frames, batch "
         f"{args.batch_size}, size {args.size}, seed {args.seed}, the default (robust) recipe, no "
