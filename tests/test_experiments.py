@@ -165,3 +165,23 @@ def test_position_prior_scores_a_fixed_mask_like_fsjax_eval(tmp_path, capsys):
     assert wrong["iou_free"] < 0.6 * exact["iou_free"] and wrong["false_free_bottom"] > 0.4
     assert prior.main(["--data", f"folder:{tmp_path}/missing"]) == 2
     assert "position_prior:" in capsys.readouterr().err
+
+
+def test_sim_to_real_figure_colours_each_kind_of_error(tmp_path, capsys):
+    figure = load("sim_to_real_figure")
+    frame = np.full((2, 4, 3), 100, np.uint8)
+    labels = np.array([[1, 1, 0, 0], [255, 255, 1, 0]], np.uint8)
+    free = np.array([[1, 0, 1, 0], [1, 0, 0, 0]], bool)
+    out = figure.error_overlay(frame, free, labels).astype(int)
+    red, green, blue = out[0, 2], out[0, 0], out[0, 1]         # false free, correct, missed
+    assert red[0] > 150 > red[1] and green[1] > 130 > green[0] and blue[2] > 150 > blue[0]
+    np.testing.assert_array_equal(out[1, :2], frame[1, :2])    # unlabelled: untouched
+    np.testing.assert_array_equal(out[0, 3], frame[0, 3])      # a true obstacle called one
+    assert figure.frame_iou(free, labels) == pytest.approx(1 / 4)   # 1 hit; 1 false, 2 missed
+    assert figure.spread(3, 10) == [0, 4, 9] and figure.spread(5, 2) == [0, 1]
+    assert figure.main(["--data", "synthetic:?n=2", "--model", "no-path", "--out",
+                        str(tmp_path / "x.png")]) == 2
+    assert figure.main(["--data", "synthetic:?n=2", "--model", f"a={tmp_path}/none", "--out",
+                        str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "NAME=CHECKPOINT" in err[0] and "none" in err[1]
