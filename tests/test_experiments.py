@@ -1,5 +1,6 @@
-"""experiments/ablation.py, runtime.py, figures.py, stage_times.py and common.py: the --quick
-runs, their tables and RESULTS.md sections (written into tmp_path, never into the repository's)."""
+"""experiments/ (ablation, runtime, figures, stage_times, position_prior, sim_to_real_figure,
+common): the --quick runs, their tables, pictures and RESULTS.md sections (written into tmp_path,
+never into the repository's)."""
 
 import importlib.util
 import json
