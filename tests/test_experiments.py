@@ -186,3 +186,38 @@ def test_sim_to_real_figure_colours_each_kind_of_error(tmp_path, capsys):
                         str(tmp_path / "x.png")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "NAME=CHECKPOINT" in err[0] and "none" in err[1]
+
+
+def test_free_threshold_curve_meets_fsjax_eval_at_one_half(tmp_path, capsys):
+    import jax
+
+    from fsjax import checkpoint, evaluate, model
+    from fsjax.config import ModelConfig, TrainConfig, to_dict
+
+    config = ModelConfig(size=32)
+    initial = model.init_variables(config, jax.random.PRNGKey(0))
+    rng = np.random.default_rng(0)
+    variables = {"params": jax.tree_util.tree_map(
+        lambda x: np.asarray(x + 0.05 * rng.standard_normal(x.shape), np.float32), initial["params"]),
+        "batch_stats": initial["batch_stats"]}
+    run = tmp_path / "run"
+    manager = checkpoint.manager(run / checkpoint.LAST, keep=1)
+    checkpoint.save(manager, 1, {"step": np.int32(1), **variables},
+                    {"model_config": to_dict(config), "train_config": to_dict(TrainConfig()), "step": 1})
+    manager.close()
+    spec = "synthetic:?n=5&width=64&height=48"
+    thresholds = (0.05, 0.5, 0.95)
+    script = load("free_threshold")
+    from fsjax.data.spec import load_dataset_by_size
+    rows = script.curve(str(run), load_dataset_by_size(spec, "test"), thresholds, batch_size=2)
+    plain = evaluate.evaluate_checkpoint(run, spec, "test")
+    for name in ("iou_free", "false_free", "false_free_bottom", "recall_free"):
+        assert rows[1][name] == pytest.approx(plain[name]), name
+    recall = [r["recall_free"] for r in rows]
+    false_free = [r["false_free"] for r in rows]
+    assert recall[0] >= recall[1] >= recall[2] and false_free[0] >= false_free[1] >= false_free[2]
+    assert recall[0] > recall[2]                       # the threshold moves the operating point
+    assert script.main(["--data", spec, "--model", f"a={run}", "--thresholds", "0.5", "1"]) == 2
+    assert script.main(["--data", spec, "--model", "a"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "--thresholds 1" in err[0] and "NAME=CHECKPOINT" in err[1]
