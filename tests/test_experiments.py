@@ -188,10 +188,12 @@ def test_sim_to_real_figure_colours_each_kind_of_error(tmp_path, capsys):
     assert len(err) == 2 and "NAME=CHECKPOINT" in err[0] and "none" in err[1]
 
 
-def test_free_threshold_curve_meets_fsjax_eval_at_one_half(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def random_run(tmp_path_factory):
+    """A `fsjax train --out` folder with random weights at size 32 (logits not saturated)."""
     import jax
 
-    from fsjax import checkpoint, evaluate, model
+    from fsjax import checkpoint, model
     from fsjax.config import ModelConfig, TrainConfig, to_dict
 
     config = ModelConfig(size=32)
@@ -200,15 +202,22 @@ def test_free_threshold_curve_meets_fsjax_eval_at_one_half(tmp_path, capsys):
     variables = {"params": jax.tree_util.tree_map(
         lambda x: np.asarray(x + 0.05 * rng.standard_normal(x.shape), np.float32), initial["params"]),
         "batch_stats": initial["batch_stats"]}
-    run = tmp_path / "run"
+    run = tmp_path_factory.mktemp("run")
     manager = checkpoint.manager(run / checkpoint.LAST, keep=1)
     checkpoint.save(manager, 1, {"step": np.int32(1), **variables},
                     {"model_config": to_dict(config), "train_config": to_dict(TrainConfig()), "step": 1})
     manager.close()
+    return run
+
+
+def test_free_threshold_curve_meets_fsjax_eval_at_one_half(random_run, capsys):
+    from fsjax import evaluate
+    from fsjax.data.spec import load_dataset_by_size
+
+    run = random_run
     spec = "synthetic:?n=5&width=64&height=48"
     thresholds = (0.05, 0.5, 0.95)
     script = load("free_threshold")
-    from fsjax.data.spec import load_dataset_by_size
     rows = script.curve(str(run), load_dataset_by_size(spec, "test"), thresholds, batch_size=2)
     plain = evaluate.evaluate_checkpoint(run, spec, "test")
     for name in ("iou_free", "false_free", "false_free_bottom", "recall_free"):
@@ -221,3 +230,32 @@ def test_free_threshold_curve_meets_fsjax_eval_at_one_half(tmp_path, capsys):
     assert script.main(["--data", spec, "--model", "a"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "--thresholds 1" in err[0] and "NAME=CHECKPOINT" in err[1]
+
+
+def test_self_training_labels_only_where_the_model_is_sure(random_run, capsys):
+    from fsjax import load_predictor, preprocess
+    from fsjax.data.dataset import FREE, IGNORE, OBSTACLE
+    from fsjax.data.spec import load_dataset
+
+    script = load("self_training")
+    frames = load_dataset("synthetic:?n=3&width=64&height=48", "test").frames
+    halves = script.pseudo_labels(str(random_run), frames, 0.5, 0.5, batch_size=2)
+    predicted = np.asarray(load_predictor(random_run)(frames))
+    top = preprocess.crop_top(48, preprocess.DEFAULT_KEEP)   # rows the network never sees
+    assert (halves[:, :top] == IGNORE).all()
+    np.testing.assert_array_equal(halves[:, top:] == FREE, predicted[:, top:] == 1)
+    sure = script.pseudo_labels(str(random_run), frames, 0.6, 0.4, batch_size=2)
+    assert (sure != IGNORE).sum() < (halves != IGNORE).sum()      # fewer pixels, the same calls
+    np.testing.assert_array_equal(sure[sure != IGNORE], halves[sure != IGNORE])
+    truth = np.where(halves == IGNORE, OBSTACLE, halves).astype(np.uint8)
+    truth[:, -1] = IGNORE
+    checked = script.agreement(halves, truth)
+    assert checked["free_precision"] == 1.0 and checked["obstacle_precision"] == 1.0
+    small, small_labels = script.resized(frames, halves, 24, 32)
+    assert small.shape == (3, 24, 32, 3) and set(np.unique(small_labels)) <= {FREE, OBSTACLE, IGNORE}
+    assert script.main(["--init", str(random_run), "--unlabelled", "synthetic:?n=2", "--out",
+                        str(random_run / "x"), "--free-above", "0.3", "--obstacle-below", "0.6"]) == 2
+    assert script.main(["--init", str(random_run), "--unlabelled", "folder:/no/such", "--out",
+                        str(random_run / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--obstacle-below" in err[0] and "/no/such" in err[1]  # a dataset's lines: its problems
