@@ -65,8 +65,9 @@ def resized(frames: np.ndarray, labels: np.ndarray, height: int, width: int):
     """Frames (area) and labels (nearest) at ``height x width``, to join another set."""
     if frames.shape[1:3] == (height, width):
         return frames, labels
-    return (np.stack([cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA) for f in frames]),
-            np.stack([cv2.resize(m, (width, height), interpolation=cv2.INTER_NEAREST) for m in labels]))
+    size = (width, height)
+    return (np.stack([cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in frames]),
+            np.stack([cv2.resize(m, size, interpolation=cv2.INTER_NEAREST) for m in labels]))
 
 
 def agreement(pseudo: np.ndarray, truth: np.ndarray) -> dict:
@@ -74,17 +75,19 @@ def agreement(pseudo: np.ndarray, truth: np.ndarray) -> dict:
     unlabelled set's own labels are never trained on)."""
     said = pseudo != IGNORE
     known = said & (truth != IGNORE)
-    free, obstacle = known & (pseudo == FREE), known & (pseudo == OBSTACLE)
-    return {"labelled_share": float(said.mean()),
-            "free_share": float((pseudo == FREE).mean()),
-            "free_precision": float((truth[free] == FREE).mean()) if free.any() else 1.0,
-            "obstacle_precision": float((truth[obstacle] == OBSTACLE).mean()) if obstacle.any() else 1.0}
+    def precision(kind):  # share of the pixels labelled ``kind`` whose truth is ``kind``
+        called = known & (pseudo == kind)
+        return float((truth[called] == kind).mean()) if called.any() else 1.0
+
+    return {"labelled_share": float(said.mean()), "free_share": float((pseudo == FREE).mean()),
+            "free_precision": precision(FREE), "obstacle_precision": precision(OBSTACLE)}
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--init", required=True, help="synthetic-trained checkpoint")
-    parser.add_argument("--unlabelled", required=True, help="spec of the real frames (train split; labels unused)")
+    parser.add_argument("--unlabelled", required=True,
+                        help="spec of the real frames (train split; their labels unused)")
     parser.add_argument("--synthetic", default="synthetic:?seed=0&n=368&width=480&height=360",
                         help="labelled synthetic scenes mixed in (train split)")
     parser.add_argument("--score", help="spec scored on its test split, before and after")
@@ -116,18 +119,23 @@ def main(argv=None) -> int:
         return 2
     print("pseudo-labels:", json.dumps(agreement(pseudo, real.labels)), file=sys.stderr)
     frames, labels = resized(real.frames, pseudo, *synthetic.frames.shape[1:3])
-    mixed = Dataset(np.concatenate([synthetic.frames, frames]), np.concatenate([synthetic.labels, labels]),
-                    synthetic.names + real.names,
+    mixed = Dataset(np.concatenate([synthetic.frames, frames]),
+                    np.concatenate([synthetic.labels, labels]), synthetic.names + real.names,
                     f"{args.synthetic} + pseudo-labelled {args.unlabelled} (train)")
+    # `fsjax train` itself, on the mixed set registered as a dataset scheme
     spec_lib.LOADERS[SCHEME] = lambda location, options, split: mixed
-    code = fsjax_main(["train", "--data", f"{SCHEME}:", "--init", str(args.init), "--out", str(args.out),
-                       "--epochs", str(args.epochs), "--samples-per-epoch", str(args.samples_per_epoch),
-                       "--batch-size", str(args.batch_size), "--seed", str(args.seed),
-                       "--eval-every", "0"] + (["--resume"] if (args.out / checkpoint.LAST).is_dir() else []))
+    argv = ["train", "--data", f"{SCHEME}:", "--init", str(args.init), "--out", str(args.out),
+            "--epochs", str(args.epochs), "--samples-per-epoch", str(args.samples_per_epoch),
+            "--batch-size", str(args.batch_size), "--seed", str(args.seed), "--eval-every", "0"]
+    code = fsjax_main(argv + (["--resume"] if (args.out / checkpoint.LAST).is_dir() else []))
     if code != 0 or not args.score:
         return code
-    scores = {name: evaluate_checkpoint(run, args.score, "test")
-              for name, run in (("start", args.init), ("self-trained", args.out))}
+    try:
+        scores = {name: evaluate_checkpoint(run, args.score, "test")
+                  for name, run in (("start", args.init), ("self-trained", args.out))}
+    except FsjaxError as error:
+        print(f"self_training: --score: {error}", file=sys.stderr)
+        return 2
     print(json.dumps(scores, indent=2))
     return 0
 

@@ -3,7 +3,7 @@ spec (e.g. NYU Depth V2), each beside every model's freespace, coloured by its e
 
     python experiments/sim_to_real_figure.py --data "nyu:$HOME/data/nyu?min_floor=0.05&unlabelled=ignore" \\
         --model "synthetic only=runs/synthetic" --model "synthetic + 20 NYU frames=RUN" \\
-        --out docs/sim_to_real_nyu.png
+        --out docs/sim_to_real_nyu.jpg
 
 Colours: green = free and truly free, red = called free over an obstacle (false free: what a
 robot would drive into), blue = truly free but called an obstacle (missed free); unlabelled
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
                         help="a model to draw (repeat for several)")
     parser.add_argument("--frames", type=int, default=4, help="frames drawn, evenly spread")
     parser.add_argument("--tile-width", type=int, default=320)
-    parser.add_argument("--out", type=Path, required=True, help="PNG to write")
+    parser.add_argument("--out", type=Path, required=True, help="picture to write (.png, .jpg)")
     args = parser.parse_args(argv)
 
     import cv2

@@ -52,7 +52,8 @@ def load_synthetic(split: str = "train", seed: int = 0, n: int | None = None, wi
     names = tuple(f"synthetic_{seed}_{split}_{i:05d}" for i in range(n))
     source = f"synthetic:?seed={seed}&n={n}&width={width}&height={height}"
     if photos:
-        source += f"&photos={photos}" + ("" if photo_floor == FLOOR_SHARE else f"&photo_floor={photo_floor:g}")
+        source += f"&photos={photos}"
+        source += "" if photo_floor == FLOOR_SHARE else f"&photo_floor={photo_floor:g}"
     source += f" ({split})"
     return Dataset(frames_np, labels_np, names, source)
 
