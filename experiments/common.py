@@ -104,3 +104,15 @@ def progress(total: int, description: str):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=description, file=sys.stderr, dynamic_ncols=True, leave=False)
+
+
+def named_checkpoints(entries) -> list[tuple[str, str]]:
+    """``--model NAME=CHECKPOINT`` entries -> ``[(name, checkpoint)]``; ValueError naming the
+    first that is not of that form."""
+    models = []
+    for entry in entries:
+        name, sep, path = entry.partition("=")
+        if not sep or not name or not path:
+            raise ValueError(f"--model {entry!r}: expected NAME=CHECKPOINT")
+        models.append((name, path))
+    return models

@@ -18,6 +18,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +29,9 @@ from fsjax import preprocess, tta
 from fsjax.data.dataset import IGNORE
 from fsjax.evaluate import metrics_from_confusion, region_confusion
 from fsjax.model import FreespaceNet
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
 
 THRESHOLDS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 
@@ -103,13 +107,11 @@ def main(argv=None) -> int:
         print(f"free_threshold: --thresholds {bad[0]:g}: must lie strictly between 0 and 1",
               file=sys.stderr)
         return 2
-    models = []
-    for entry in args.model:
-        name, sep, path = entry.partition("=")
-        if not sep or not name or not path:
-            print(f"free_threshold: --model {entry!r}: expected NAME=CHECKPOINT", file=sys.stderr)
-            return 2
-        models.append((name, path))
+    try:
+        models = common.named_checkpoints(args.model)
+    except ValueError as error:
+        print(f"free_threshold: {error}", file=sys.stderr)
+        return 2
     try:
         datasets = load_dataset_by_size(args.data, args.split)
         curves = {name: curve(path, datasets, args.thresholds) for name, path in models}

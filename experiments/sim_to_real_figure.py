@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
 import figures  # noqa: E402  (its label and grid: the README's other pictures)
 
 CORRECT_FREE = (40, 200, 60)     # RGB
@@ -67,13 +68,11 @@ def main(argv=None) -> int:
     from fsjax.data.spec import load_dataset
     from fsjax.errors import FsjaxError
 
-    models = []
-    for entry in args.model:
-        name, sep, path = entry.partition("=")
-        if not sep or not name or not path:
-            print(f"sim_to_real_figure: --model {entry!r}: expected NAME=CHECKPOINT", file=sys.stderr)
-            return 2
-        models.append((name, path))
+    try:
+        models = common.named_checkpoints(args.model)
+    except ValueError as error:
+        print(f"sim_to_real_figure: {error}", file=sys.stderr)
+        return 2
     try:
         data = load_dataset(args.data, args.split)
         predictors = [(name, load_predictor(path)) for name, path in models]
