@@ -73,8 +73,9 @@ def curve(checkpoint: str, datasets, thresholds=THRESHOLDS, batch_size: int = 8)
             labels = data.labels[start:start + batch_size]
             missing = batch_size - len(frames)  # pad the last batch: one compiled shape
             if missing:
-                frames = np.concatenate([frames, np.zeros_like(frames[:missing])])
-                labels = np.concatenate([labels, np.full_like(labels[:missing], IGNORE)])
+                frames = np.concatenate([frames, np.zeros((missing,) + frames.shape[1:], frames.dtype)])
+                labels = np.concatenate([labels, np.full((missing,) + labels.shape[1:], IGNORE,
+                                                         labels.dtype)])
             total += np.asarray(confusions(variables, frames, labels))
     return [dict(metrics_from_confusion(m), threshold=t) for t, m in zip(thresholds, total)]
 

@@ -56,7 +56,7 @@ def pseudo_labels(checkpoint: str, frames: np.ndarray, free_above: float, obstac
     for start in range(0, len(frames), batch_size):
         batch = frames[start:start + batch_size]
         missing = batch_size - len(batch)  # one compiled shape
-        padded = np.concatenate([batch, np.zeros_like(batch[:missing])]) if missing else batch
+        padded = np.concatenate([batch, np.zeros((missing,) + batch.shape[1:], batch.dtype)])
         out.append(np.asarray(label(padded))[:len(batch)])
     return np.concatenate(out)
 
