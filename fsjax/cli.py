@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from fsjax.argtypes import model_size, non_negative_int, positive_int
+from fsjax.argtypes import model_size, non_negative_int, positive_float, positive_int
 from fsjax.errors import FsjaxError
 from fsjax.runtime import add_runtime_arguments
 
@@ -20,7 +20,8 @@ from fsjax.runtime import add_runtime_arguments
 def _model_config_from_args(args, size: int):
     from fsjax.config import ModelConfig
     return ModelConfig(size=size, aux=not args.no_aux, pyramid=not args.no_pyramid,
-                       dtype=args.dtype, relu6_as_relu=args.relu6_as_relu)
+                       dtype=args.dtype, relu6_as_relu=args.relu6_as_relu, width=args.width,
+                       blocks_per_stage=args.blocks_per_stage)
 
 
 def cmd_info(args) -> int:
@@ -206,6 +207,12 @@ def _add_model_flags(parser: argparse.ArgumentParser, multiple_sizes: bool = Fal
                         help="compute dtype (default float32)")
     parser.add_argument("--relu6-as-relu", action="store_true",
                         help="write ReLU6 as relu(x) - relu(x - 6) (the paper's TensorRT rewrite)")
+    parser.add_argument("--width", type=positive_float, default=1.0,
+                        help="MobileNetV2 width multiplier on every layer's channels (default 1.0, "
+                             "the paper's; the pretrained files fit only 1.0)")
+    parser.add_argument("--blocks-per-stage", type=non_negative_int, default=0,
+                        help="at most this many blocks per MobileNetV2 stage and in the head "
+                             "(default 0: all, the paper's network)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -71,6 +71,13 @@ class ModelConfig:
       relu6_as_relu: write ReLU6 as relu(x) - relu(x - 6), the paper's TensorRT rewrite.
       dtype: compute dtype, "float32" or "bfloat16" (parameters stay float32; batch norm and
         the sums of products accumulate in float32 either way).
+      width: MobileNetV2's width multiplier, applied to every layer's channels (rounded to a
+        multiple of 8, as Keras's MobileNetV2 rounds); 1.0 is the paper's network, and the
+        pretrained MobileNetV2 files fit only it.
+      blocks_per_stage: at most this many inverted residuals per MobileNetV2 stage, and in the
+        head (0: MobileNetV2's own 1-2-3-4-3 blocks and the paper's 2 head blocks). 1 keeps
+        the output stride with 5 backbone blocks and 1 head block: a small, fast-to-compile
+        network for tests of the training machinery.
     """
 
     size: int = 224
@@ -78,6 +85,8 @@ class ModelConfig:
     pyramid: bool = True
     relu6_as_relu: bool = False
     dtype: str = "float32"
+    width: float = 1.0
+    blocks_per_stage: int = 0
 
     def __post_init__(self):
         if self.size < 32 or self.size % 16:
@@ -86,6 +95,17 @@ class ModelConfig:
         if self.dtype not in DTYPES:
             raise FsjaxError(f"model config: field 'dtype' must be one of {', '.join(DTYPES)}, "
                              f"got {self.dtype!r}")
+        if not 0 < self.width <= 4:
+            raise FsjaxError(f"model config: field 'width' must be in (0, 4], got {self.width}")
+        if self.blocks_per_stage < 0:
+            raise FsjaxError(f"model config: field 'blocks_per_stage' must be 0 (all) or positive, "
+                             f"got {self.blocks_per_stage}")
+
+    @property
+    def is_full_size(self) -> bool:
+        """Whether this is the paper's full-size network (the one the pretrained files and the
+        PyTorch transcription fit): full width and every MobileNetV2 block."""
+        return self.width == 1.0 and self.blocks_per_stage == 0
 
 
 # --------------------------------------------------------------------------- camera

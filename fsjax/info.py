@@ -29,7 +29,9 @@ def format_report(result: dict) -> list[str]:
         c, params, flops = row["config"], row["parameters"], row["flops_per_frame"]
         lines += [f"\nFreespaceNet  size {c['size']}x{c['size']}  aux {'on' if c['aux'] else 'off'}  "
                   f"pyramid {'on' if c['pyramid'] else 'off'}  dtype {c['dtype']}  "
-                  f"relu6 {'relu(x)-relu(x-6)' if c['relu6_as_relu'] else 'clip'}",
+                  f"relu6 {'relu(x)-relu(x-6)' if c['relu6_as_relu'] else 'clip'}"
+                  + (f"  width {c['width']:g}" if c.get("width", 1.0) != 1.0 else "")
+                  + (f"  blocks per stage {c['blocks_per_stage']}" if c.get("blocks_per_stage") else ""),
                   f"  parameters       {params:>14,d}  ({params / 1e6:.2f} M)",
                   f"  FLOPs per frame  {flops:>14,d}  ({flops / 1e9:.2f} G = "
                   f"{flops / 2e9:.2f} G multiply-adds)"]

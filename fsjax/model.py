@@ -79,13 +79,25 @@ def select_kernels(choice: "str | Kernels | None" = None) -> Kernels:
     return FAST_KERNELS if choice == "fast" else XLA_KERNELS
 
 
-def block_settings(num_blocks: int) -> list[tuple[int, int, int]]:
-    """(expansion, filters, stride) of each of the first ``num_blocks`` MobileNetV2 blocks."""
+def channels(features: int, width: float = 1.0, divisor: int = 8) -> int:
+    """``features`` scaled by a width multiplier, rounded as Keras's MobileNetV2 rounds
+    (``_make_divisible``): to the nearest multiple of ``divisor``, at least ``divisor``, and never
+    more than 10 % below the scaled value. Width 1.0 leaves every channel count as it is."""
+    value = features * width
+    rounded = max(divisor, int(value + divisor / 2) // divisor * divisor)
+    return rounded + divisor if rounded < 0.9 * value else rounded
+
+
+def block_settings(num_blocks: int, width: float = 1.0,
+                   blocks_per_stage: int = 0) -> list[tuple[int, int, int]]:
+    """(expansion, filters, stride) of each of the first ``num_blocks`` MobileNetV2 blocks,
+    at ``width``, keeping at most ``blocks_per_stage`` blocks of each stage (0: all)."""
     settings = []
     for expansion, filters, repeats, stride in MOBILENET_V2_BLOCKS:
         for r in range(repeats):
-            settings.append((expansion, filters, stride if r == 0 else 1))
-    return settings[:num_blocks]
+            settings.append((expansion, channels(filters, width), stride if r == 0 else 1, r))
+    return [(e, f, s) for e, f, s, r in settings[:num_blocks]
+            if not blocks_per_stage or r < blocks_per_stage]
 
 
 def bilinear_kernel(size: int, in_features: int, features: int) -> np.ndarray:
@@ -214,9 +226,10 @@ class InvertedResidual(nn.Module):
 
 
 class MobileNetV2Features(nn.Module):
-    """MobileNetV2 (width 1.0) stem + the first ``num_blocks`` inverted residuals.
+    """MobileNetV2 stem + the first ``num_blocks`` inverted residuals (at the config's width,
+    at most ``config.blocks_per_stage`` of each stage).
 
-    ``(B, S, S, 3)`` in [-1, 1] -> ``(B, S/16, S/16, 96)`` for the default 13 blocks.
+    ``(B, S, S, 3)`` in [-1, 1] -> ``(B, S/16, S/16, 96)`` for the default 13 blocks, width 1.
     """
 
     num_blocks: int = FEATURE_BLOCKS
@@ -225,8 +238,10 @@ class MobileNetV2Features(nn.Module):
 
     @nn.compact
     def __call__(self, x, train: bool = False):
-        x = ConvBN(32, 3, 2, config=self.config, kernels=self.kernels, name="stem")(x, train)
-        for i, (expansion, filters, stride) in enumerate(block_settings(self.num_blocks)):
+        cfg = self.config
+        x = ConvBN(channels(32, cfg.width), 3, 2, config=cfg, kernels=self.kernels, name="stem")(x, train)
+        for i, (expansion, filters, stride) in enumerate(
+                block_settings(self.num_blocks, cfg.width, cfg.blocks_per_stage)):
             x = InvertedResidual(expansion, filters, stride, self.config, self.kernels,
                                  name=f"block_{i}")(x, train)
         return x
@@ -302,6 +317,9 @@ class FreespaceNet(nn.Module):
     a :class:`Kernels`, or None for ``$FSJAX_KERNELS`` / the backend's default). It is chosen
     when the network is built, not stored with the weights.
 
+    ``config.width`` and ``config.blocks_per_stage`` scale the network down (every layer's
+    channels; fewer blocks per stage, the same output stride); the defaults are the paper's.
+
     ``freeze_backbone`` (training only): the backbone runs in eval mode and its output is a
     constant to the gradient (TrainConfig.freeze_backbone).
     """
@@ -314,25 +332,26 @@ class FreespaceNet(nn.Module):
         cfg = self.config
         dtype = _dtype(cfg)
         kernels = select_kernels(self.kernels)
+        wide = functools.partial(channels, width=cfg.width)
         conv = functools.partial(Conv, kernels=kernels, dtype=dtype)
         block = functools.partial(InvertedResidual, config=cfg, kernels=kernels)
         x = MobileNetV2Features(FEATURE_BLOCKS, cfg, kernels, name="backbone")(
             image, train and not freeze_backbone)
         if freeze_backbone:
             x = jax.lax.stop_gradient(x)
-        x = block(6, 160, 1, name="head_block_0")(x, train)
-        x = block(6, 160, 1, name="head_block_1")(x, train)
-        x = ConvBN(256, 1, config=cfg, kernels=kernels, name="head_conv")(x, train)
+        for i in range(min(2, cfg.blocks_per_stage or 2)):
+            x = block(6, wide(160), 1, name=f"head_block_{i}")(x, train)
+        x = ConvBN(wide(256), 1, config=cfg, kernels=kernels, name="head_conv")(x, train)
         if cfg.pyramid:
-            x = AtrousPyramid(kernels=kernels, dtype=dtype, name="pyramid")(x)
-        x = Upsample4(256, kernels, dtype, name="upsample_features")(x)
+            x = AtrousPyramid(wide(256), kernels=kernels, dtype=dtype, name="pyramid")(x)
+        x = Upsample4(wide(256), kernels, dtype, name="upsample_features")(x)
         if cfg.aux:
             if aux is None:
                 raise ValueError("FreespaceNet: config.aux is on, so the aux input is required")
-            a = nn.relu(conv(128, 3, 2, name="aux_conv")(aux))
-            a = nn.relu(conv(128, 1, name="aux_project")(a))
+            a = nn.relu(conv(wide(128), 3, 2, name="aux_conv")(aux))
+            a = nn.relu(conv(wide(128), 1, name="aux_project")(a))
             x = jnp.concatenate([x, a.astype(x.dtype)], axis=-1)
-        x = nn.relu(conv(256, 3, name="decoder_conv")(x))
+        x = nn.relu(conv(wide(256), 3, name="decoder_conv")(x))
         x = conv(2, 1, name="classifier")(x)
         x = Upsample4(2, kernels, dtype, name="upsample_logits")(x)
         return x.astype(jnp.float32)

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import float64_network
+from helpers import float64_network
 from fsjax import model, ops
 from fsjax.config import ModelConfig, from_dict, to_dict
 from fsjax.errors import FsjaxError
@@ -48,6 +48,43 @@ def test_paper_size_and_flops():
     # FLOPs grow with the pixel count; parameters do not change with the input size
     assert model.count_flops(ModelConfig(size=448)) == pytest.approx(4 * flops, rel=0.01)
     assert model.count_params(model.abstract_variables(ModelConfig(size=512))["params"]) == params
+
+
+def test_width_rounds_channels_as_keras_mobilenet_v2():
+    # Keras MobileNetV2(alpha=0.35): stem 16, block 0 8, block 1 8, the 320-channel layer 112
+    assert [model.channels(c, 0.35) for c in (32, 16, 24, 320)] == [16, 8, 8, 112]
+    assert [model.channels(c, 0.5) for c in (32, 96, 160)] == [16, 48, 80]
+    assert all(model.channels(c) == c for c in (16, 24, 32, 64, 96, 128, 160, 256))
+
+
+@pytest.mark.parametrize("width, blocks_per_stage", [(0.5, 0), (1.0, 1), (0.25, 1)])
+def test_a_smaller_network_keeps_the_shapes_and_costs_less(width, blocks_per_stage):
+    paper = ModelConfig(size=224)
+    small = ModelConfig(size=224, width=width, blocks_per_stage=blocks_per_stage)
+    variables = model.abstract_variables(small)
+    image, aux = model.input_shapes(small, batch=2)
+    logits = jax.eval_shape(model.FreespaceNet(small).apply, variables, image, aux)
+    assert logits.shape == (2, 224, 224, 2)
+    blocks = [k for k in variables["params"]["backbone"] if k.startswith("block_")]
+    heads = [k for k in variables["params"] if k.startswith("head_block_")]
+    assert (len(blocks), len(heads)) == ((5, 1) if blocks_per_stage == 1 else (13, 2))
+    assert variables["params"]["decoder_conv"]["kernel"].shape[-1] == model.channels(256, width)
+    # the decoder at stride 4 is most of the work: fewer blocks save a little, width most
+    assert model.count_flops(small) < (0.6 if width < 1 else 0.99) * model.count_flops(paper)
+    assert (model.count_params(variables["params"])
+            < model.count_params(model.abstract_variables(paper)["params"]))
+    assert not small.is_full_size and paper.is_full_size
+
+
+def test_pretrained_weights_refuse_a_smaller_network(tmp_path, capsys):
+    from fsjax.cli import main
+
+    weights = tmp_path / "weights.tflite"
+    weights.write_bytes(b"not read: the architecture is refused first")
+    rc = main(["train", "--data", "synthetic:?n=2", "--out", str(tmp_path / "run"), "--width", "0.5",
+               "--pretrained", str(weights)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "full-size network only" in err[0] and "width 0.5" in err[0]
 
 
 def test_gradients_reach_every_parameter():
@@ -121,6 +158,13 @@ def test_config_validation_and_round_trip():
         ModelConfig(size=100)
     with pytest.raises(FsjaxError, match="dtype"):
         ModelConfig(dtype="float16")
+    small = ModelConfig(size=64, width=0.5, blocks_per_stage=1)
+    assert from_dict(ModelConfig, to_dict(small)) == small
+    assert from_dict(ModelConfig, {"size": 64}) == ModelConfig(size=64)  # older checkpoints
+    with pytest.raises(FsjaxError, match="field 'width'"):
+        ModelConfig(width=0)
+    with pytest.raises(FsjaxError, match="field 'blocks_per_stage'"):
+        ModelConfig(blocks_per_stage=-1)
     with pytest.raises(FsjaxError, match="colour"):
         from_dict(ModelConfig, {"colour": 1})
     with pytest.raises(FsjaxError, match="aux"):
