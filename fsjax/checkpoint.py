@@ -209,6 +209,21 @@ def load_for_inference(directory: Path, ema: bool = True) -> tuple[ModelConfig, 
     return model_config, variables, meta
 
 
+def write_model(directory: Path, model_config: ModelConfig, variables: dict, step: int = 1,
+                train_config: Optional[TrainConfig] = None) -> Path:
+    """Save ``{'params','batch_stats'}`` ``variables`` as a run folder that every command and
+    :func:`load_for_inference` reads (``--checkpoint DIR``), as ``fsjax train`` would leave it
+    at ``step``. Returns ``directory``."""
+    directory = Path(directory)
+    tree = {"step": np.int32(step), "params": variables["params"],
+            "batch_stats": variables["batch_stats"]}
+    meta = {"model_config": to_dict(model_config),
+            "train_config": to_dict(train_config or TrainConfig()), "step": step}
+    with manager(directory / LAST, keep=1) as mngr:
+        save(mngr, step, tree, meta)
+    return directory
+
+
 def write_json(path: Path, value: Any) -> None:
     """Write JSON atomically (temporary file, then rename)."""
     path = Path(path)

@@ -5,7 +5,6 @@ dev extra: torch, onnxruntime, jax2onnx, ...) skip with a reason when it is abse
 instead when FSJAX_REQUIRE_ASSETS=1 (as CI sets it), so CI cannot silently lose a suite.
 """
 
-import contextlib
 import importlib
 import os
 import shutil
@@ -23,6 +22,60 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _SESSION_CACHE = tempfile.mkdtemp(prefix="fsjax-test-xla-cache-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _SESSION_CACHE
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
+# XLA's optimisation passes off for the test session and its subprocesses (as Flax's own
+# examples test their train loop): compiles take about half as long, and the tests' arrays are
+# small enough that the slower code does not matter. Benchmarks and users keep them on.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+
+
+# Compile time per test (`--compile-report N`): JAX's tracing, lowering and XLA compile
+# events, summed over each test's setup, call and teardown in the test's own process (the
+# subprocesses a test starts compile on their own and are not counted).
+_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
+                   "/jax/core/compile/jaxpr_to_mlir_module_duration",
+                   "/jax/core/compile/backend_compile_duration")
+_compile_seconds = [0.0]
+
+
+def pytest_addoption(parser):
+    parser.addoption("--compile-report", type=int, default=0, metavar="N",
+                     help="list the N slowest tests with their JAX compile and run time")
+
+
+def pytest_configure(config):
+    if config.getoption("--compile-report"):
+        import jax.monitoring
+
+        def count(event, duration, **_):
+            if event in _COMPILE_EVENTS:
+                _compile_seconds[0] += duration
+
+        jax.monitoring.register_event_duration_secs_listener(count)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    if item.config.getoption("--compile-report"):
+        report = outcome.get_result()
+        report.user_properties.append(("compile_s", _compile_seconds[0]))
+        _compile_seconds[0] = 0.0
+
+
+def _compile_report(terminalreporter, count: int) -> None:
+    totals = {}
+    for reports in terminalreporter.stats.values():
+        for report in reports:
+            if getattr(report, "when", None) not in ("setup", "call", "teardown"):
+                continue
+            total, compile_s = totals.get(report.nodeid, (0.0, 0.0))
+            compiled = dict(report.user_properties).get("compile_s", 0.0)
+            totals[report.nodeid] = (total + report.duration, compile_s + compiled)
+    slowest = sorted(totals.items(), key=lambda item: -item[1][0])[:count]
+    terminalreporter.write_sep("=", f"slowest {len(slowest)} tests: total, of it JAX compile (s)")
+    for nodeid, (total, compile_s) in slowest:
+        terminalreporter.write_line(f"{total:8.1f} {compile_s:8.1f}  {nodeid}")
 
 
 def pytest_sessionfinish(session, exitstatus):
@@ -37,6 +90,8 @@ def pytest_sessionfinish(session, exitstatus):
 
 
 def pytest_terminal_summary(terminalreporter):
+    if terminalreporter.config.getoption("--compile-report"):
+        _compile_report(terminalreporter, terminalreporter.config.getoption("--compile-report"))
     skipped = terminalreporter.stats.get("skipped", [])
     if os.environ.get("FSJAX_REQUIRE_ASSETS") == "1" and skipped:
         terminalreporter.write_line(f"FSJAX_REQUIRE_ASSETS=1: {len(skipped)} test(s) skipped, so this "
@@ -73,6 +128,28 @@ def require_module(name: str, extra: str = "dev"):
         _missing(f"needs {name} (pip install -e \".[{extra}]\"): {error}")
 
 
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """One small trained run for the whole test session (read-only: copy it to change it):
+    tests/helpers.SMALL trained 2 steps on rendered scenes, as `fsjax train --out` leaves it.
+    ``.folder``, ``.data`` (its training scenes, 96x72), ``.variables`` (the trained ones)."""
+    from types import SimpleNamespace
+
+    from fsjax import train
+    from fsjax.config import TrainConfig
+    from fsjax.data.batches import prepare
+    from fsjax.data.spec import load_dataset
+    from helpers import SMALL
+
+    data = load_dataset("synthetic:?n=8&width=96&height=72", "train")
+    images, labels = prepare(data, SMALL.size)
+    config = TrainConfig(epochs=1, samples_per_epoch=8, batch_size=4, augment=False)
+    folder = tmp_path_factory.mktemp("tiny-run") / "run"
+    result = train.fit(SMALL, config, images, labels, folder, progress=False)
+    variables = {"params": result.state.params, "batch_stats": result.state.batch_stats}
+    return SimpleNamespace(folder=folder, data=data, config=SMALL, variables=variables)
+
+
 @pytest.fixture
 def shared_dir() -> Path:
     return require_shared()
@@ -100,24 +177,3 @@ def pytest_collection_modifyitems(session, config, items):
         return _SLOW_FIRST.index(name) if name in _SLOW_FIRST else len(_SLOW_FIRST)
 
     items.sort(key=rank)  # stable: the order within and among the other files is kept
-
-
-@contextlib.contextmanager
-def float64_network():
-    """fsjax's network computing in float64 (x64 on, the compute dtype patched): the reference
-    that float32 gradients are scored against. This network's float32 gradients at
-    initialisation are ill-conditioned (batch norm over a few samples amplifies rounding to
-    ~1 % per parameter, whichever convolutions compute them), so two float32 forms compared
-    with each other say little; each compared with float64 says how far it is from exact."""
-    import jax
-    import jax.numpy as jnp
-
-    from fsjax import model
-
-    original = model._dtype
-    with jax.enable_x64(True):
-        model._dtype = lambda config: jnp.float64
-        try:
-            yield
-        finally:
-            model._dtype = original

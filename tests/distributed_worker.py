@@ -9,7 +9,9 @@ JSON keys: ``out`` (run folder), ``dump`` (.npz written with the final variables
 ``mesh`` (train on the data mesh; else the plain one-device step), ``resume``, ``augment``,
 ``fsdp``, ``steps`` (default 3), ``lr`` (default 6e-4, the real rate), and for multi-process runs
 ``coordinator``, ``num_processes``, ``process_id``. ``replay``: instead of training, step along
-the one-device trajectory (see :func:`replay`).
+the one-device trajectory (see :func:`replay`). ``first``: the keys of another run that this
+process makes before its own (e.g. the one-device run inside a 4-device process: one start-up
+for both).
 """
 
 import json
@@ -17,22 +19,10 @@ import sys
 
 import numpy as np
 
-SIZE = 32
+from helpers import SMALL, float64_network, tiny_dataset
+
 BATCH = 8
 STEPS = 3
-
-
-def tiny_dataset(n=12, size=SIZE, seed=0):
-    """Frames whose lower part (below a random horizon) is a bright textured floor = free."""
-    rng = np.random.default_rng(seed)
-    images = rng.integers(0, 90, (n, size, size, 3)).astype(np.uint8)
-    labels = np.zeros((n, size, size), np.uint8)
-    for i in range(n):
-        row = int(rng.integers(size // 4, 3 * size // 4))
-        images[i, row:] = rng.integers(160, 255, (size - row, size, 3))
-        labels[i, row:] = 1
-    labels[:, 0, 0] = 255
-    return images, labels
 
 
 def validation_set():
@@ -46,15 +36,21 @@ def main(spec: dict) -> None:
     if spec.get("num_processes"):
         distributed.initialize(spec["coordinator"], spec["num_processes"], spec["process_id"],
                                timeout_s=60)
+    if spec.get("first"):
+        run(dict(spec, **spec.pop("first")))
+    run(spec)
+
+
+def run(spec: dict) -> None:
     import jax
 
-    from fsjax import train
-    from fsjax.config import ModelConfig, TrainConfig
+    from fsjax import distributed, train
+    from fsjax.config import TrainConfig
     from fsjax.data.batches import random_batches
 
-    images, labels = tiny_dataset()
+    images, labels = tiny_dataset(n=12)
     val_frames, val_labels = validation_set()
-    model_config = ModelConfig(size=SIZE)
+    model_config = SMALL
     steps = spec.get("steps", STEPS)
     train_config = TrainConfig(epochs=1, samples_per_epoch=steps * BATCH, batch_size=BATCH,
                                learning_rate=spec.get("lr", 6e-4), augment=spec.get("augment", False),
@@ -80,7 +76,7 @@ def main(spec: dict) -> None:
     flat["loss_grad_norm"] = np.asarray(losses, np.float64).reshape(-1, 2)
     flat["step"] = np.asarray(int(result.state.step))
     flat["miou"] = np.asarray(result.history[-1]["miou"] if result.history else np.nan)
-    flat["devices"] = np.asarray(jax.device_count())
+    flat["devices"] = np.asarray(mesh.size if mesh is not None else 1)  # that the run trained on
     flat["local_devices"] = np.asarray(jax.local_device_count())
     np.savez(spec["dump"], **flat)
 
@@ -110,7 +106,8 @@ def replay(spec, model_config, train_config, images, labels, mesh) -> None:
     dump = {}
     for k in range(spec.get("steps", STEPS)):
         batch_images, batch_labels = next(batches)
-        results = {}
+        results = {"exact": exact_step(template, steps["one"], current, batch_images, batch_labels)}
+        dump[f"{k + 1} exact loss_grad_norm"] = results["exact"].pop("loss_grad_norm")
         for name, step_fn in steps.items():
             state = train.with_tree(template, dict(jax.device_put(current), step=int(current["step"])))
             if name == "one":
@@ -124,12 +121,32 @@ def replay(spec, model_config, train_config, images, labels, mesh) -> None:
                 [float(metrics["loss"]), float(metrics["grad_norm"])], np.float64)
             results[name] = step_tree(current, after)
         before = flatten({"params": current["params"]})
-        for name in ("mesh", "fsdp"):
+        for name in ("one", "mesh", "fsdp"):
             dump.update({f"{k + 1} {name} {key}": value
-                         for key, value in leaf_errors(before, results["one"], results[name]).items()})
+                         for key, value in leaf_errors(before, results["exact"], results[name]).items()})
         current = results["one"]["state"]
     dump["devices"] = np.asarray(jax.device_count())
     np.savez(spec["dump"], **dump)
+
+
+def exact_step(template, step_fn, current: dict, images, labels) -> dict:
+    """The one-device step from ``current`` computed in float64 (network, gradients, Adam):
+    the reference that each float32 step is measured against (float32's own error depends on
+    the CPU's summation order; float64's is ~1e-9 of it)."""
+    import jax
+    import jax.numpy as jnp
+
+    from fsjax import distributed, train
+
+    with float64_network():
+        as64 = lambda x: jnp.asarray(x, jnp.float64) if np.issubdtype(np.asarray(x).dtype, np.floating) else x
+        current64 = jax.tree_util.tree_map(as64, current)
+        state = train.with_tree(template, dict(current64, step=int(current["step"])))
+        state, metrics = step_fn(state, images, labels)
+        after = distributed.host_copy(train.state_tree(state))
+        result = step_tree(current64, after)
+    result["loss_grad_norm"] = np.asarray([float(metrics["loss"]), float(metrics["grad_norm"])], np.float64)
+    return result
 
 
 def step_tree(before: dict, after: dict) -> dict:
@@ -143,7 +160,7 @@ def step_tree(before: dict, after: dict) -> dict:
 
 
 def leaf_errors(before: dict, one: dict, other: dict) -> dict:
-    """Per leaf: [L2 norm of the one-device value, L2 norm of the difference, largest |value|];
+    """Per leaf: [L2 norm of the reference value, L2 norm of the difference, largest |value|];
     for parameters, of the update the step made from the common state ``before``."""
     errors = {}
     for key, reference in one.items():

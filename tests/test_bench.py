@@ -8,7 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import float64_network, require_module
+from conftest import require_module
+from helpers import float64_network
 from fsjax import bench, cli, model
 from fsjax.config import ModelConfig
 
@@ -91,6 +92,13 @@ def torch_peer():
     torch.set_num_threads(1)  # tiny tensors: threads only contend with other work
     from fsjax.peers import torch_freespace
     return torch_freespace
+
+
+def test_torch_transcription_refuses_a_smaller_network(torch_peer):
+    from fsjax.errors import FsjaxError
+
+    with pytest.raises(FsjaxError, match="full-size network only"):
+        torch_peer.FreespaceNetTorch(ModelConfig(size=32, blocks_per_stage=1))
 
 
 def test_torch_transcription_has_the_same_parameters(torch_peer):

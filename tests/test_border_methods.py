@@ -1,21 +1,16 @@
 """experiments/border_methods.py: the --quick run, its table, RESULTS.md section and plot."""
 
-import importlib.util
 import math
-from pathlib import Path
 
 import cv2
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "border_methods.py"
+from helpers import load_experiment
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("border_methods", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("border_methods")
 
 
 def test_quick_run_prints_a_table_with_sane_numbers(script, capsys):

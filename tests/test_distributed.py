@@ -1,14 +1,16 @@
 """Data-parallel training: 4 devices = 1 device, 2 processes train together, checkpoints move.
 
 At the real learning rate (6e-4, 5 steps, :func:`test_each_step_on_four_devices_equals_one`):
-from the same state, one step of the one-device, the data-parallel and the FSDP train steps
-give the same loss, gradients, batch-norm statistics and parameter updates, leaf by leaf.
+from the same state, one step of the data-parallel and of the FSDP train step is as close to
+the exact (float64) step as the one-device float32 step is: loss, gradients, batch-norm
+statistics and parameter updates, leaf by leaf.
 The free-running runs below check the rest of the machinery (batches, validation,
 checkpoints, several processes) at the small rate explained next.
 
-Each run is a subprocess (tests/distributed_worker.py), since XLA's host device count is fixed
-when jax is imported. All runs: FreespaceNet size 32 with aux input, augmentation on, global
-batch 8, 3 steps, validation at the end; they share a persistent compilation cache.
+Each device count is a subprocess (tests/distributed_worker.py), since XLA's host device count
+is fixed when jax is imported; the one-device runs go inside the 4-device processes. All runs:
+the small network of tests/helpers.py (size 32, aux input), augmentation on, global batch 8,
+3 steps, validation at the end; they share the test run's persistent compilation cache.
 
 Why the learning rate here is 1e-6: Adam's first step is sign descent, ``lr * g / (|g| + eps)``,
 so gradient elements that are zero up to float noise (biases feeding a batch norm, dead units)
@@ -39,12 +41,10 @@ REL = 1e-5  # parameters, batch-norm statistics, per-step loss
 GRAD_REL = 1e-2  # gradients (Adam moments), of their largest element; measured: 1e-4 to 1.5e-3
 
 
-def _env(devices: int, cache: Path) -> dict:
-    env = dict(os.environ)
+def _env(devices: int) -> dict:
+    env = dict(os.environ)  # with conftest's XLA compilation cache
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
     env["JAX_PLATFORMS"] = "cpu"
-    env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     for name in [k for k in env if k.startswith(("SLURM_", "OMPI_")) or k.startswith("JAX_COORD")]:
         del env[name]  # a test run inside a SLURM job must not become a cluster run
     return env
@@ -58,9 +58,9 @@ def _expendable() -> None:
         pass
 
 
-def _start(spec: dict, devices: int, cache: Path) -> subprocess.Popen:
+def _start(spec: dict, devices: int) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, str(WORKER), json.dumps(dict(COMMON, **spec))],
-                            env=_env(devices, cache), stdout=subprocess.PIPE,
+                            env=_env(devices), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, preexec_fn=_expendable)
 
 
@@ -83,27 +83,30 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Uninterrupted runs: 1 device, 4 devices, then 2 processes x 2 devices (two at a time)."""
+    """Uninterrupted runs: 1 device, then 4 devices (one process), then 2 processes x 2 devices."""
     root = tmp_path_factory.mktemp("distributed")
-    cache = root / "xla-cache"
-    _finish([_start({"out": str(root / "one"), "dump": str(root / "one.npz")}, 1, cache),
-             _start({"out": str(root / "four"), "dump": str(root / "four.npz"), "mesh": True},
-                    4, cache)])
+    one = {"out": str(root / "one"), "dump": str(root / "one.npz"), "mesh": False}
+    _finish([_start({"out": str(root / "four"), "dump": str(root / "four.npz"), "mesh": True,
+                     "first": one}, 4)])
     port = _free_port()
     _finish([_start({"out": str(root / "two"), "dump": str(root / f"two-{i}.npz"), "mesh": True,
                      "coordinator": f"localhost:{port}", "num_processes": 2, "process_id": i},
-                    2, cache) for i in range(2)])
+                    2) for i in range(2)])
     loaded = {name: dict(np.load(root / f"{name}.npz")) for name in ("one", "four", "two-0", "two-1")}
-    return root, cache, loaded
+    return root, loaded
 
 
 # Step by step at lr 6e-4 (tests/distributed_worker.py's replay), per leaf, relative to the
-# leaf's own scale (L2): measured worst on 4 host devices, 5 steps: loss 7e-7, gradient norm
-# 5.5e-4, gradients 1.1e-2 (replicated; FSDP 1.2e-4), batch-norm statistics 3.7e-3, parameter
-# updates 2.4e-2 (replicated; FSDP 3.5e-4; Adam's sign-descent steps flip the elements whose
-# gradient is float noise). A per-device batch norm, a missing gradient all-reduce or a lost
-# shard of the batch is off by 1e-1 or more.
-STEP_TOLERANCE = {"loss": 1e-5, "grad_norm": 2e-3, "grads": 3e-2, "batch_stats": 1e-2, "params": 6e-2}
+# leaf's own scale (L2), each step measured against the exact (float64) one-device step from
+# the same state. The float32 steps differ from it by summation order, which differs with the
+# CPU, the device count and the sharding; batch norm over 8 samples amplifies that rounding.
+# The one-device float32 step sets the bound: the data-parallel and FSDP steps must be within
+# STEP_FACTOR times its worst error (+ STEP_FLOOR, float32's own resolution) in every
+# category. A per-device batch norm, a missing or doubled gradient all-reduce or a lost shard of
+# the batch is off by 1e-1 or more.
+STEP_FACTOR = 4.0
+STEP_FLOOR = 1e-6
+CATEGORIES = ("loss", "grad_norm", "grads", "batch_stats", "params")
 # Biases of the batch norms that feed the residual stream: every consumer of that stream is a
 # 1x1 convolution followed by a batch norm, which removes a per-channel constant, so their
 # gradient is analytically zero and holds only float noise (|g| < 1e-6 of the largest).
@@ -117,14 +120,15 @@ NOISE_MEAN = 1e-5
 def replayed(tmp_path_factory):
     root = tmp_path_factory.mktemp("replay")
     _finish([_start({"out": str(root / "unused"), "dump": str(root / "replay.npz"), "mesh": True,
-                     "replay": True, "steps": 5, "lr": 6e-4}, 4, root / "xla-cache")])
+                     "replay": True, "steps": 5, "lr": 6e-4}, 4)])
     return dict(np.load(root / "replay.npz"))
 
 
-def assert_same_steps(dump: dict, name: str, steps: int = 5) -> dict:
-    """Each step of train step ``name`` ("mesh" or "fsdp") equals the one-device step.
+def step_errors(dump: dict, name: str, steps: int = 5) -> dict:
+    """The worst error of train step ``name`` ("one", "mesh" or "fsdp") from the exact step, per
+    category, over the steps and leaves.
 
-    ``dump`` holds, per step and leaf, [|one-device value|, |difference|, max |value|] (L2
+    ``dump`` holds, per step and leaf, [|exact value|, |difference|, max |exact value|] (L2
     norms; parameters: the step's update), from distributed_worker.leaf_errors."""
     assert int(dump["devices"]) == 4
     keys = sorted(key.split(" ", 2)[2] for key in dump if key.startswith(f"1 {name} ['"))
@@ -133,16 +137,11 @@ def assert_same_steps(dump: dict, name: str, steps: int = 5) -> dict:
     noise = {key.split("]", 1)[1] for key in keys if key.startswith("['grads']")
              and max(dump[f"{k} {name} {key}"][2] for k in range(1, steps + 1)) < 1e-6 * largest}
     assert noise and all(NOISE_LEAF.search(key) for key in noise), sorted(noise)[:5]
-    worst = {}
-
-    def check(what, error, where):
-        worst[what] = max(worst.get(what, 0.0), error)
-        assert error <= STEP_TOLERANCE[what], f"step {where}: {what} differs by {error:.3g}"
-
+    worst = dict.fromkeys(CATEGORIES, 0.0)
     for k in range(1, steps + 1):
-        (loss, norm), (other_loss, other_norm) = (dump[f"{k} {n} loss_grad_norm"] for n in ("one", name))
-        check("loss", abs(other_loss / loss - 1), k)
-        check("grad_norm", abs(other_norm / norm - 1), k)
+        (loss, norm), (other_loss, other_norm) = (dump[f"{k} {n} loss_grad_norm"] for n in ("exact", name))
+        worst["loss"] = max(worst["loss"], abs(other_loss / loss - 1))
+        worst["grad_norm"] = max(worst["grad_norm"], abs(other_norm / norm - 1))
         for key in keys:
             collection, leaf = key.split("]", 1)
             size, difference, largest_element = dump[f"{k} {name} {key}"]
@@ -150,8 +149,20 @@ def assert_same_steps(dump: dict, name: str, steps: int = 5) -> dict:
                 continue
             if collection != "['batch_stats'" and leaf in noise:
                 continue
-            check(collection.strip("['"), difference / max(size, 1e-30), f"{k} {key}")
-    print(name, "worst:", {k: f"{v:.2g}" for k, v in worst.items()})
+            what = collection.strip("['")
+            worst[what] = max(worst[what], difference / max(size, 1e-30))
+    return worst
+
+
+def assert_same_steps(dump: dict, name: str) -> dict:
+    """Each step of train step ``name`` is as close to exact as the one-device float32 step."""
+    reference, worst = step_errors(dump, "one"), step_errors(dump, name)
+    print(name, "worst:", {k: f"{v:.2g}" for k, v in worst.items()},
+          "one device:", {k: f"{v:.2g}" for k, v in reference.items()})
+    for what in CATEGORIES:
+        bound = STEP_FACTOR * reference[what] + STEP_FLOOR
+        assert worst[what] <= bound, (f"{what}: {name} is {worst[what]:.3g} from the exact step, "
+                                      f"the one-device float32 step {reference[what]:.3g}")
     return worst
 
 
@@ -209,7 +220,7 @@ def assert_same_training(a: dict, b: dict) -> dict:
 
 
 def test_four_devices_train_as_one(runs):
-    _, _, loaded = runs
+    _, loaded = runs
     one, four = loaded["one"], loaded["four"]
     assert int(one["devices"]) == 1 and int(four["devices"]) == 4
     assert len(one["loss_grad_norm"]) == 3
@@ -217,7 +228,7 @@ def test_four_devices_train_as_one(runs):
 
 
 def test_two_processes_train_together(runs):
-    _, _, loaded = runs
+    _, loaded = runs
     first, second = loaded["two-0"], loaded["two-1"]
     assert int(first["devices"]) == 4 and int(first["local_devices"]) == 2
     for key in first:  # replicated results: the very same numbers in both processes
@@ -232,14 +243,14 @@ def test_two_process_checkpoint_evaluates_on_one_device(runs, tmp_path):
 
     from distributed_worker import validation_set
 
-    root, cache, loaded = runs
+    root, loaded = runs
     frames, labels = validation_set()
     (tmp_path / "images").mkdir()
     (tmp_path / "masks").mkdir()
     for i, (frame, label) in enumerate(zip(frames, labels)):
         cv2.imwrite(str(tmp_path / "images" / f"{i}.png"), frame[..., ::-1])
         cv2.imwrite(str(tmp_path / "masks" / f"{i}.png"), label * 255)
-    env = _env(1, cache)
+    env = _env(1)
     env["PYTHONPATH"] = os.pathsep.join([str(WORKER.parents[1]), env.get("PYTHONPATH", "")])
     done = subprocess.run([sys.executable, "-m", "fsjax.cli", "eval", "--checkpoint", str(root / "two"),
                            "--data", f"folder:{tmp_path}", "--json"], env=env, capture_output=True,
@@ -268,15 +279,14 @@ def test_checkpoints_restore_across_device_counts(runs):
 
     from fsjax import checkpoint
 
-    root, cache, loaded = runs
+    root, loaded = runs
     _resume_from_step_2(root / "four", root / "four-to-one")
     _resume_from_step_2(root / "one", root / "one-to-four")
-    _finish([_start({"out": str(root / "four-to-one"), "dump": str(root / "four-to-one.npz"),
-                     "restored_dump": str(root / "four-to-one-restored.npz"), "resume": True},
-                    1, cache),
-             _start({"out": str(root / "one-to-four"), "dump": str(root / "one-to-four.npz"),
+    to_one = {"out": str(root / "four-to-one"), "dump": str(root / "four-to-one.npz"),
+              "restored_dump": str(root / "four-to-one-restored.npz"), "mesh": False}
+    _finish([_start({"out": str(root / "one-to-four"), "dump": str(root / "one-to-four.npz"),
                      "restored_dump": str(root / "one-to-four-restored.npz"), "resume": True,
-                     "mesh": True}, 4, cache)])
+                     "mesh": True, "first": to_one}, 4)])
     for source, name, devices in (("four", "four-to-one", 1), ("one", "one-to-four", 4)):
         # the restored step-2 state is the saved one, bit for bit, placed on this device count
         restored = dict(np.load(root / f"{name}-restored.npz"))

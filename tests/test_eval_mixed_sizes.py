@@ -5,10 +5,10 @@ import json
 import cv2
 import numpy as np
 
-from fsjax import checkpoint, evaluate
+from fsjax import evaluate
 from fsjax.cli import main
-from fsjax.config import TrainConfig, to_dict
 from fsjax.model import FreespaceNet
+from helpers import write_checkpoint
 from test_pipeline import MODEL, wired_variables
 
 # (height, width, first flat row): textured above, flat (called free by the wired net) below.
@@ -32,10 +32,7 @@ def test_eval_scores_each_frame_at_its_native_size(tmp_path, capsys, monkeypatch
     data, run = tmp_path / "data", tmp_path / "run"
     write_mixed_folder(data)
     variables = wired_variables()
-    mngr = checkpoint.manager(run / checkpoint.LAST, keep=1)
-    checkpoint.save(mngr, 1, {"step": np.int32(1), **variables},
-                    {"model_config": to_dict(MODEL), "train_config": to_dict(TrainConfig()), "step": 1})
-    mngr.close()
+    write_checkpoint(run, MODEL, variables)
     # One jitted function for the CLI and the expected figures: two compiles (one per size).
     confusion = evaluate.make_confusion_fn(FreespaceNet(MODEL))
     monkeypatch.setattr(evaluate, "make_confusion_fn", lambda model, *rest, **options: confusion)

@@ -73,24 +73,15 @@ def test_false_free_rates_on_a_constructed_case():
     assert evaluate.metrics_from_confusion(np.zeros((2, 2, 2)))["false_free_bottom"] == 0.0
 
 
-def test_eval_json_prints_the_false_free_rates(tmp_path, capsys):
+def test_eval_json_prints_the_false_free_rates(tmp_path, capsys, tiny_run):
     import json
 
-    from fsjax import checkpoint
     from fsjax.cli import main
-    from fsjax.config import ModelConfig, TrainConfig, to_dict
-    from fsjax.model import init_variables
     from test_holdout import write_folder
 
     write_folder(tmp_path / "data", ["a_1", "a_2"], size=(48, 64))
-    config = ModelConfig(size=32)
-    variables = init_variables(config, jax.random.PRNGKey(0))
-    mngr = checkpoint.manager(tmp_path / "run" / checkpoint.LAST, keep=1)
-    checkpoint.save(mngr, 1, {"step": 1, **variables}, {"model_config": to_dict(config),
-                                                         "train_config": to_dict(TrainConfig())})
-    mngr.close()
     for tta in ("none", "flip"):
-        assert main(["eval", "--checkpoint", str(tmp_path / "run"), "--data",
+        assert main(["eval", "--checkpoint", str(tiny_run.folder), "--data",
                      f"folder:{tmp_path / 'data'}", "--json", "--tta", tta]) == 0
         printed = json.loads(capsys.readouterr().out)
         assert 0 <= printed["false_free"] <= 1 and 0 <= printed["false_free_bottom"] <= 1
@@ -98,19 +89,22 @@ def test_eval_json_prints_the_false_free_rates(tmp_path, capsys):
 
 def test_flip_tta_averages_the_mirrored_frame():
     from fsjax import tta
-    from fsjax.config import ModelConfig
     from fsjax.model import FreespaceNet, init_variables
+    from helpers import SMALL as config
 
-    config = ModelConfig(size=32)
     model = FreespaceNet(config)
     variables = init_variables(config, jax.random.PRNGKey(3))
+    # jitted (op by op, each of the network's operations would compile on its own), with the
+    # weights an argument (as constants, XLA would fold them at compile time)
+    jitted = jax.jit(lambda v, frames, mode: tta.frame_logits(model, v, frames, mode), static_argnums=2)
+    frame_logits = lambda frames, mode: jitted(variables, frames, mode)  # noqa: E731
     frames = jnp.asarray(np.random.default_rng(0).integers(0, 255, (2, 24, 40, 3)), jnp.uint8)
-    plain = tta.frame_logits(model, variables, frames)
-    mirror = tta.frame_logits(model, variables, frames[:, :, ::-1])
-    flipped = np.exp(np.asarray(tta.frame_logits(model, variables, frames, "flip")))
+    plain = frame_logits(frames, "none")
+    mirror = frame_logits(frames[:, :, ::-1], "none")
+    flipped = np.exp(np.asarray(frame_logits(frames, "flip")))
     expected = (jax.nn.softmax(plain, -1) + jax.nn.softmax(mirror[:, :, ::-1], -1)) / 2
     np.testing.assert_allclose(flipped, expected, atol=1e-6)
     assert not np.allclose(flipped, jax.nn.softmax(plain, -1), atol=1e-3)  # the mirror counts
     # a flip-averaged prediction is mirror-symmetric: the mirrored frame gives the mirrored map
-    again = np.exp(np.asarray(tta.frame_logits(model, variables, frames[:, :, ::-1], "flip")))
+    again = np.exp(np.asarray(frame_logits(frames[:, :, ::-1], "flip")))
     np.testing.assert_allclose(again[:, :, ::-1], flipped, atol=1e-5)

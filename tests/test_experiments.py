@@ -2,10 +2,8 @@
 common): the --quick runs, their tables, pictures and RESULTS.md sections (written into tmp_path,
 never into the repository's)."""
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,14 +11,8 @@ import pytest
 
 from fsjax.data.dataset import Dataset
 
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
-
-
-def load(name):
-    spec = importlib.util.spec_from_file_location(f"experiments_{name}", EXPERIMENTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from helpers import load_experiment as load
+from helpers import random_variables, write_checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -191,23 +183,10 @@ def test_sim_to_real_figure_colours_each_kind_of_error(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def random_run(tmp_path_factory):
     """A `fsjax train --out` folder with random weights at size 32 (logits not saturated)."""
-    import jax
-
-    from fsjax import checkpoint, model
-    from fsjax.config import ModelConfig, TrainConfig, to_dict
+    from fsjax.config import ModelConfig
 
     config = ModelConfig(size=32)
-    initial = model.init_variables(config, jax.random.PRNGKey(0))
-    rng = np.random.default_rng(0)
-    variables = {"params": jax.tree_util.tree_map(
-        lambda x: np.asarray(x + 0.05 * rng.standard_normal(x.shape), np.float32), initial["params"]),
-        "batch_stats": initial["batch_stats"]}
-    run = tmp_path_factory.mktemp("run")
-    manager = checkpoint.manager(run / checkpoint.LAST, keep=1)
-    checkpoint.save(manager, 1, {"step": np.int32(1), **variables},
-                    {"model_config": to_dict(config), "train_config": to_dict(TrainConfig()), "step": 1})
-    manager.close()
-    return run
+    return write_checkpoint(tmp_path_factory.mktemp("run"), config, random_variables(config))
 
 
 def test_free_threshold_curve_meets_fsjax_eval_at_one_half(random_run, capsys):

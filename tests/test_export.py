@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from conftest import require_module
-from fsjax import checkpoint, cli, export, model
+from fsjax import cli, export, model
 from fsjax.bench import random_inputs
-from fsjax.config import ModelConfig, to_dict
+from fsjax.config import ModelConfig
 from fsjax.errors import FsjaxError
+from helpers import write_checkpoint
 
 CONFIG = ModelConfig(size=32)
 
@@ -62,14 +63,8 @@ def test_onnx_export_is_float32_only(variables):
         export.export_onnx(ModelConfig(size=32, dtype="bfloat16"), variables)
 
 
-def _write_checkpoint(directory, variables):
-    mngr = checkpoint.manager(directory / checkpoint.LAST, keep=1)
-    checkpoint.save(mngr, 1, {"params": variables["params"], "batch_stats": variables["batch_stats"]},
-                    {"model_config": to_dict(CONFIG)})
-
-
 def test_cli_export_stablehlo_from_a_checkpoint(tmp_path, variables, inputs, capsys):
-    _write_checkpoint(tmp_path / "run", variables)
+    write_checkpoint(tmp_path / "run", CONFIG, variables)
     out = tmp_path / "model.stablehlo"
     code = cli.main(["export", "--checkpoint", str(tmp_path / "run"), "--format", "stablehlo",
                      "--out", str(out), "--batch", "2"])

@@ -1,9 +1,9 @@
 """Training faults: no fault loses more than the work since the last checkpoint, and each
 ends with exit status 2 and one message (or, for kill -9, a clean ``--resume``).
 
-The real trainings run ``fsjax train`` in subprocesses (a tiny size-32 model, batch 2,
-4 steps, a checkpoint every step), several at once, sharing a persistent JAX compilation
-cache so that only the first one compiles:
+The real trainings run ``fsjax train`` in subprocesses (the small size-32 network of
+tests/helpers.py, batch 2, 4 steps, a checkpoint every step), several at once, sharing the test
+run's persistent JAX compilation cache so that only the first one compiles:
 
 * an uninterrupted reference run;
 * a run killed with SIGKILL from outside once step 1 is saved (during training), resumed
@@ -25,7 +25,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -36,11 +35,12 @@ import pytest
 
 from fsjax import checkpoint, runlock
 from fsjax.cli import main
+from helpers import SMALL_FLAGS
 from test_train import write_folder_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 STEPS = 4
-FLAGS = ["--size", "32", "--epochs", "1", "--samples-per-epoch", str(2 * STEPS),
+FLAGS = [*SMALL_FLAGS, "--epochs", "1", "--samples-per-epoch", str(2 * STEPS),
          "--batch-size", "2", "--checkpoint-every", "1", "--eval-every", "0", "--seed", "3"]
 TIMEOUT_S = 900
 
@@ -52,10 +52,7 @@ def write_dataset(root: Path, n=6, height=48, width=64) -> Path:
 
 
 def environment(**extra) -> dict:
-    env = dict(os.environ, FSJAX_CACHE="off", PYTHONUNBUFFERED="1",
-               JAX_COMPILATION_CACHE_DIR=str(Path(tempfile.gettempdir()) / "fsjax-test-jax-cache"),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-               JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+    env = dict(os.environ, FSJAX_CACHE="off", PYTHONUNBUFFERED="1")  # XLA cache: conftest's
     env.pop(checkpoint.KILL_IN_SAVE_ENV, None)
     env.update(extra)
     return env
@@ -118,7 +115,7 @@ for name in full small; do mkdir -p "$ROOT/$name"; done
 mount -t tmpfs -o size=64k tmpfs "$ROOT/full" || {{ echo MOUNT_FAILED; exit 0; }}
 dd if=/dev/zero of="$ROOT/full/filler" bs=4k >/dev/null 2>&1
 {full_command} > "$ROOT/full.log" 2>&1; echo $? > "$ROOT/full.rc"
-mount -t tmpfs -o size=110m tmpfs "$ROOT/small"
+mount -t tmpfs -o size=10m tmpfs "$ROOT/small"
 {small_command} > "$ROOT/small.log" 2>&1; echo $? > "$ROOT/small.rc"
 cp -r "$ROOT/small/run" "$ROOT/small-copy"
 """
@@ -132,8 +129,9 @@ def start_full_disk(root: Path, data: Path):
     quote = lambda parts: " ".join(f"'{p}'" for p in parts)  # noqa: E731
     script = FULL_DISK_SCRIPT.format(
         full_command=quote(train_command(data, root / "full" / "run")),
-        # The 110 MB tmpfs holds one checkpoint of the paper recipe's state and not two; the
-        # default recipe's checkpoints also hold the weight EMA (140 MB each).
+        # The 10 MB tmpfs holds one checkpoint of the paper recipe's state (5.7 MB, and 1 MB of
+        # margin that checkpoint.save asks for) and not two; the default recipe's checkpoints
+        # also hold the weight EMA.
         small_command=quote(train_command(data, root / "small" / "run", "--recipe", "paper")))
     return Run(["unshare", "-m", "sh", "-c", script], root / "unshare.log", ROOT=str(root))
 

@@ -1,17 +1,12 @@
 """experiments/few_shot.py --quick: both starts train on N frames, the table has every row."""
 
-import importlib.util
 import json
-from pathlib import Path
 
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+from helpers import load_experiment
 
 
 def load():
-    spec = importlib.util.spec_from_file_location("experiments_few_shot", EXPERIMENTS / "few_shot.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("few_shot")
 
 
 def test_n_is_added_to_the_spec():

@@ -10,11 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fsjax import border, checkpoint, geometry, model, pointcloud
+from fsjax import border, geometry, model, pointcloud
 from fsjax import calibration as calibration_lib
 from fsjax.cli import main
-from fsjax.config import CameraConfig, ModelConfig, to_dict
+from fsjax.config import CameraConfig, ModelConfig
 from fsjax.errors import FsjaxError
+from helpers import write_checkpoint
 
 K = "[500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0]"
 FIELDS = {
@@ -166,10 +167,7 @@ def infer_setup(tmp_path_factory):
     config = ModelConfig(size=32)
     shapes = model.abstract_variables(config)
     variables = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), dict(shapes))
-    mngr = checkpoint.manager(root / "run" / checkpoint.LAST, keep=1)
-    checkpoint.save(mngr, 1, {"params": variables["params"], "batch_stats": variables["batch_stats"]},
-                    {"model_config": to_dict(config), "step": 1})
-    mngr.close()
+    write_checkpoint(root / "run", config, variables)
     assert cv2.imwrite(str(root / "frame.png"), np.full((48, 64, 3), 90, np.uint8))
     return root
 

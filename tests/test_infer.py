@@ -10,10 +10,10 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from fsjax import checkpoint, visualize
+from fsjax import visualize
 from fsjax.cli import main
-from fsjax.config import TrainConfig, to_dict
 from fsjax.pointcloud import read_pcd
+from helpers import write_checkpoint
 from test_pipeline import MODEL, wired_variables
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
@@ -23,14 +23,7 @@ POINTS = 16
 @pytest.fixture(scope="module")
 def checkpoint_dir(tmp_path_factory):
     """A `fsjax train --out` folder holding the hand-wired size-32 network (flat = free)."""
-    out = tmp_path_factory.mktemp("run")
-    variables = wired_variables()
-    tree = {"step": np.int32(1), **variables}
-    mngr = checkpoint.manager(out / checkpoint.LAST, keep=1)
-    checkpoint.save(mngr, 1, tree, {"model_config": to_dict(MODEL),
-                                    "train_config": to_dict(TrainConfig()), "step": 1})
-    mngr.close()
-    return out
+    return write_checkpoint(tmp_path_factory.mktemp("run"), MODEL, wired_variables())
 
 
 def read_bag(path):

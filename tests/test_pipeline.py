@@ -33,7 +33,8 @@ def wired_variables(config: ModelConfig = MODEL) -> dict:
     p["aux_conv"]["kernel"][:, :, 2, 0] = 1.0
     p["aux_conv"]["bias"][0] = 6.0
     p["aux_project"]["kernel"][0, 0, 0, 0] = 1.0
-    p["decoder_conv"]["kernel"][1, 1, 256, 0] = 1.0  # aux features follow the 256 upsampled
+    upsampled = p["upsample_features"]["kernel"].shape[-1]  # the aux features follow these
+    p["decoder_conv"]["kernel"][1, 1, upsampled, 0] = 1.0
     p["classifier"]["kernel"][0, 0, 0, 0] = 1.0
     p["classifier"]["bias"][1] = 0.5
     for name in ("upsample_features", "upsample_logits"):

@@ -1,18 +1,12 @@
 """experiments/recipe_levers.py --quick: trains, scores the held-out group, writes its table."""
 
-import importlib.util
 import json
-from pathlib import Path
 
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+from helpers import load_experiment
 
 
 def load():
-    spec = importlib.util.spec_from_file_location("experiments_recipe_levers",
-                                                  EXPERIMENTS / "recipe_levers.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_experiment("recipe_levers")
 
 
 def test_lever_table_mean_spread_and_difference():

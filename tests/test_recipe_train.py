@@ -1,6 +1,7 @@
-"""Training levers of issue 19: weight EMA (exact resume), warm-up, Lovasz loss, bn_init="data",
+"""Training levers: weight EMA (exact resume), warm-up, Lovasz loss, bn_init="data",
 precise BN."""
 
+import dataclasses
 import itertools
 
 import jax
@@ -9,11 +10,14 @@ import numpy as np
 import pytest
 
 from fsjax import checkpoint, train
-from fsjax.config import ModelConfig, TrainConfig
+from fsjax.config import TrainConfig
 from fsjax.data.batches import random_batches
 from fsjax.errors import FsjaxError
 from fsjax.model import BN_EPSILON, FreespaceNet, MobileNetV2Features, init_variables
-from test_train import SIZE, run_fit, tiny_dataset
+from helpers import SMALL, tiny_dataset
+from test_train import run_fit
+
+SIZE = SMALL.size
 
 
 def max_gap(a, b) -> float:
@@ -49,7 +53,7 @@ def test_ema_resumes_exactly_and_is_what_inference_loads(tmp_path):
 def test_ema_follows_its_recursion():
     images, labels = tiny_dataset()
     config = TrainConfig(epochs=2, samples_per_epoch=8, batch_size=4, augment=False, ema=0.99)
-    model_config = ModelConfig(size=SIZE)
+    model_config = SMALL
     state = train.create_train_state(model_config, config)
     assert state.ema is not None and state.ema["params"] is not None
     expected = jax.tree_util.tree_map(np.asarray, train.eval_variables(state))
@@ -141,7 +145,7 @@ def backbone_output(config, variables, images, train_mode):
 
 
 def test_data_bn_init_makes_train_mode_reproduce_the_folded_backbone():
-    config = ModelConfig(size=64)
+    config = dataclasses.replace(SMALL, size=64)
     variables = folded(init_variables(config, jax.random.PRNGKey(0)))
     images = np.random.default_rng(1).integers(0, 255, (4, 64, 64, 3)).astype(np.float32)
     target = backbone_output(config, variables, images, train_mode=False)
@@ -194,7 +198,7 @@ def test_freeze_backbone_keeps_the_backbone_as_loaded_and_trains_the_rest(tmp_pa
     images, labels = tiny_dataset()
     config = TrainConfig(epochs=2, samples_per_epoch=8, batch_size=4, learning_rate=1e-3,
                          eval_every=0, ema=ema, precise_bn=2, freeze_backbone=True)
-    initial = jax.tree_util.tree_map(np.asarray, init_variables(ModelConfig(size=SIZE),
+    initial = jax.tree_util.tree_map(np.asarray, init_variables(SMALL,
                                                                 jax.random.PRNGKey(config.seed)))
     result = run_fit(tmp_path / "run", images, labels, config)
     _, loaded, _ = checkpoint.load_for_inference(tmp_path / "run")
@@ -208,7 +212,7 @@ def test_freeze_backbone_keeps_the_backbone_as_loaded_and_trains_the_rest(tmp_pa
 
 
 def test_freeze_backbone_runs_the_backbone_in_eval_mode_without_gradient():
-    config = ModelConfig(size=SIZE)
+    config = SMALL
     variables = init_variables(config, jax.random.PRNGKey(0))
     images = np.random.default_rng(1).integers(0, 255, (2, SIZE, SIZE, 3)).astype(np.float32)
     image, aux = train.model_inputs(jnp.asarray(images), config)

@@ -6,6 +6,7 @@ FSJAX_REQUIRE_ASSETS=1 (CI installs it with the dev extra).
 """
 
 import array
+import dataclasses
 import functools
 import math
 import os
@@ -21,15 +22,14 @@ import cv2
 import numpy as np
 import pytest
 
-from fsjax import checkpoint
 from fsjax.cli import main
-from fsjax.config import ModelConfig, TrainConfig, to_dict
 from fsjax.pointcloud import read_pcd
+from helpers import SMALL, write_checkpoint
 from test_pipeline import wired_variables
 
 ROOT = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT, POINTS, FRAMES = 160, 120, 32, 24
-MODEL = ModelConfig(size=64)
+MODEL = dataclasses.replace(SMALL, size=64)  # hand-wired: the architecture only needs the aux path
 # The CameraInfo the test camera sends (and the same calibration as a YAML for `fsjax infer`).
 K = [125.0, 0.0, 79.5, 0.0, 125.0, 59.5, 0.0, 0.0, 1.0]
 D = [-0.05, 0.01, 0.0, 0.0, 0.0]
@@ -80,12 +80,7 @@ def checkpoint_dir(tmp_path_factory):
     kernel = variables["params"]["aux_conv"]["kernel"]
     kernel[:, :, 2, 0] = 0.0
     kernel[1, 1, 2, 0] = 9.0
-    mngr = checkpoint.manager(out / checkpoint.LAST, keep=1)
-    checkpoint.save(mngr, 1, {"step": np.int32(1), **variables},
-                    {"model_config": to_dict(MODEL), "train_config": to_dict(TrainConfig()),
-                     "step": 1})
-    mngr.close()
-    return out
+    return write_checkpoint(out, MODEL, variables)
 
 
 class CameraSide:

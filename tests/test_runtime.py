@@ -5,14 +5,14 @@ import importlib
 import os
 import sys
 
-import jax
 import numpy as np
 import pytest
 
 from fsjax import checkpoint, evaluate, export, model, runtime
 from fsjax.cli import main
-from fsjax.config import ModelConfig, TrainConfig, to_dict
+from fsjax.config import ModelConfig
 from fsjax.errors import FsjaxError
+from helpers import load_experiment, random_variables, write_checkpoint
 
 MODEL = ModelConfig(size=64)
 FRAMES = 6
@@ -54,19 +54,8 @@ def val(camvid_subset):
 @pytest.fixture(scope="module")
 def checkpoint_dir(tmp_path_factory):
     """A `fsjax train --out` folder with random weights (away from init) at size 64, step 7."""
-    initial = model.init_variables(MODEL, jax.random.PRNGKey(0))
-    rng = np.random.default_rng(0)
-    variables = {"params": jax.tree_util.tree_map(
-        lambda x: np.asarray(x + 0.05 * rng.standard_normal(x.shape), np.float32), initial["params"]),
-        "batch_stats": jax.tree_util.tree_map(
-            lambda x: np.abs(x + 0.2 * rng.standard_normal(x.shape)).astype(np.float32),
-            initial["batch_stats"])}
-    out = tmp_path_factory.mktemp("run")
-    mngr = checkpoint.manager(out / checkpoint.LAST, keep=1)
-    checkpoint.save(mngr, 7, {"step": np.int32(7), **variables},
-                    {"model_config": to_dict(MODEL), "train_config": to_dict(TrainConfig()), "step": 7})
-    mngr.close()
-    return out
+    variables = random_variables(MODEL, noise=0.05, stats_noise=0.2)
+    return write_checkpoint(tmp_path_factory.mktemp("run"), MODEL, variables, step=7)
 
 
 def _maps(predictor, variables, frames):
@@ -211,13 +200,7 @@ def test_a_missing_runtime_package_exits_2_with_the_install_line(monkeypatch, ch
 def test_int8_calibration_script_scores_each_method(checkpoint_dir, camvid_subset, tmp_path, capsys):
     require_module("jax2onnx")
     require_module("onnxruntime")
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "experiments" / "int8_calibration.py"
-    spec = importlib.util.spec_from_file_location("int8_calibration", path)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_experiment("int8_calibration")
     assert script.main(["--checkpoint", str(checkpoint_dir), "--data", f"camvid:{camvid_subset}",
                         "--export-cache", str(tmp_path), "--frames", "2", "--threads", "1"]) == 0
     rows = [line.split("|") for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]

@@ -1,5 +1,6 @@
 """Training: loss decreases, the poly schedule, exact resume, the loss masks void."""
 
+import dataclasses
 import json
 
 import cv2
@@ -10,28 +11,14 @@ import pytest
 
 from fsjax import checkpoint, train
 from fsjax.cli import main
-from fsjax.config import ModelConfig, TrainConfig
+from fsjax.config import TrainConfig
 from fsjax.data.batches import random_batches
+from helpers import SMALL, SMALL_FLAGS, tiny_dataset
 
-SIZE = 32
-
-
-def tiny_dataset(n=6, size=SIZE, seed=0):
-    """Frames whose lower part (below a random horizon) is a bright textured floor = free."""
-    rng = np.random.default_rng(seed)
-    images = rng.integers(0, 90, (n, size, size, 3)).astype(np.uint8)
-    labels = np.zeros((n, size, size), np.uint8)
-    for i in range(n):
-        row = int(rng.integers(size // 4, 3 * size // 4))
-        images[i, row:] = rng.integers(160, 255, (size - row, size, 3))
-        labels[i, row:] = 1
-    labels[:, 0, 0] = 255
-    return images, labels
 
 
 def run_fit(out, images, labels, train_config, stop_at_step=None, resume=False):
-    model_config = ModelConfig(size=SIZE)
-    return train.fit(model_config, train_config, images, labels, out,
+    return train.fit(SMALL, train_config, images, labels, out,
                      batches=lambda start: random_batches(images, labels, train_config.batch_size,
                                                           train_config.seed, start_step=start),
                      resume=resume, stop_at_step=stop_at_step)
@@ -67,8 +54,8 @@ def test_a_few_steps_lower_the_loss(tmp_path):
     images, labels = tiny_dataset()
     config = TrainConfig(epochs=10, samples_per_epoch=12, batch_size=4, learning_rate=1e-3,
                          augment=False, checkpoint_every=1000)
-    state = train.create_train_state(ModelConfig(size=SIZE), config)
-    step = train.make_train_step(ModelConfig(size=SIZE), config)
+    state = train.create_train_state(SMALL, config)
+    step = train.make_train_step(SMALL, config)
     batches = random_batches(images, labels, 4, 0, prefetch=0)
     losses = []
     for _ in range(15):
@@ -113,7 +100,7 @@ def test_cli_train_then_eval_json(tmp_path, capsys):
     write_folder_dataset(data)
     out = tmp_path / "run"
     rc = main(["train", "--data", f"folder:{data}", "--out", str(out), "--epochs", "2",
-               "--samples-per-epoch", "4", "--batch-size", "2", "--size", str(SIZE)])
+               "--samples-per-epoch", "4", "--batch-size", "2", *SMALL_FLAGS])
     assert rc == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["steps"] == 4
@@ -131,7 +118,7 @@ def test_cli_train_then_eval_json(tmp_path, capsys):
                if k not in ("n_images", "runtime", "precision"))
     # a second, non-resume run into the same folder refuses instead of mixing runs
     rc = main(["train", "--data", f"folder:{data}", "--out", str(out), "--epochs", "2",
-               "--samples-per-epoch", "4", "--batch-size", "2", "--size", str(SIZE)])
+               "--samples-per-epoch", "4", "--batch-size", "2", *SMALL_FLAGS])
     assert rc == 2
     assert "--resume" in capsys.readouterr().err
 
@@ -150,7 +137,7 @@ def test_bfloat16_training_follows_the_float32_trajectory():
     train_config = TrainConfig(batch_size=8, augment=False, learning_rate=6e-4)
     losses = {}
     for dtype in ("float32", "bfloat16"):
-        config = ModelConfig(size=SIZE, dtype=dtype)
+        config = dataclasses.replace(SMALL, dtype=dtype)
         state = train.create_train_state(config, train_config)  # same seed: same init
         step = train.make_train_step(config, train_config)
         losses[dtype] = []
@@ -183,7 +170,7 @@ def test_fit_from_python_logs_and_stops_on_a_nan_gradient(tmp_path):
             yield jnp.asarray(frames), jnp.asarray(labels[:4])
 
     with pytest.raises(FsjaxError, match=r"step 4: the (loss|gradient) became nan"):
-        train.fit(ModelConfig(size=SIZE), config, images, labels, tmp_path, batches=batches,
+        train.fit(SMALL, config, images, labels, tmp_path, batches=batches,
                   log_every=2, progress=False, on_step=lambda step, values: seen.append(step))
     records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in records] == [1, 2, 3] and seen == [1, 2, 3]
@@ -198,7 +185,7 @@ def test_precise_batch_stats_make_eval_mode_compute_train_mode_on_those_frames()
     from fsjax import model
 
     images, _ = tiny_dataset(n=4)
-    config = ModelConfig(size=SIZE)
+    config = SMALL
     variables = model.init_variables(config, jax.random.PRNGKey(1))
     net = model.FreespaceNet(config)
     image, aux = train.model_inputs(jnp.asarray(images, jnp.float32), config)

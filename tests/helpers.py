@@ -1,0 +1,95 @@
+"""What several test modules share: the small network that tests of the training machinery
+train, tiny datasets, writing a checkpoint, loading an experiment script, the float64 network.
+
+Tests of the *machinery* (fit, resume, checkpoints, faults, locks, EMA, the CLI, several
+devices) train :data:`SMALL`: the same code paths as the paper's network at a fraction of its
+compile time. The full network stays where the network itself is under test (pretrained
+import, fast forms, peers, export, runtimes).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+from fsjax.config import ModelConfig
+
+REPO = Path(__file__).resolve().parents[1]
+EXPERIMENTS = REPO / "experiments"
+
+# The machinery tests' network: width 0.25, one block per MobileNetV2 stage and in the head
+# (5 + 1 blocks at the paper's output stride), every branch on; size 32.
+SMALL = ModelConfig(size=32, width=0.25, blocks_per_stage=1)
+# The command-line flags that build SMALL (`fsjax train ...`).
+SMALL_FLAGS = ["--size", "32", "--width", "0.25", "--blocks-per-stage", "1"]
+
+
+def tiny_dataset(n=6, size=32, seed=0):
+    """Frames whose lower part (below a random horizon) is a bright textured floor = free;
+    one void pixel per frame."""
+    rng = np.random.default_rng(seed)
+    images = rng.integers(0, 90, (n, size, size, 3)).astype(np.uint8)
+    labels = np.zeros((n, size, size), np.uint8)
+    for i in range(n):
+        row = int(rng.integers(size // 4, 3 * size // 4))
+        images[i, row:] = rng.integers(160, 255, (size - row, size, 3))
+        labels[i, row:] = 1
+    labels[:, 0, 0] = 255
+    return images, labels
+
+
+def random_variables(config: ModelConfig, seed: int = 0, noise: float = 0.05,
+                     stats_noise: float = 0.0) -> dict:
+    """Initial variables moved off the initialisation by Gaussian ``noise`` (parameters) and
+    ``stats_noise`` (batch-norm statistics, kept positive), as numpy float32."""
+    import jax
+
+    from fsjax import model
+
+    initial = model.init_variables(config, jax.random.PRNGKey(seed))
+    rng = np.random.default_rng(seed)
+    params = jax.tree_util.tree_map(
+        lambda x: np.asarray(x + noise * rng.standard_normal(x.shape), np.float32), initial["params"])
+    stats = jax.tree_util.tree_map(
+        lambda x: np.abs(np.asarray(x) + stats_noise * rng.standard_normal(x.shape)).astype(np.float32)
+        if stats_noise else np.asarray(x, np.float32), initial["batch_stats"])
+    return {"params": params, "batch_stats": stats}
+
+
+def write_checkpoint(folder: Path, config: ModelConfig, variables: dict, step: int = 1) -> Path:
+    """A `fsjax train --out` folder holding ``variables`` at ``step``."""
+    from fsjax import checkpoint
+
+    return checkpoint.write_model(Path(folder), config, variables, step)
+
+
+def load_experiment(name: str):
+    """The script ``experiments/<name>.py``, freshly loaded as a module."""
+    spec = importlib.util.spec_from_file_location(f"experiments_{name}", EXPERIMENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@contextlib.contextmanager
+def float64_network():
+    """fsjax's network computing in float64 (x64 on, the compute dtype patched): the reference
+    that float32 results are scored against. This network's float32 gradients at
+    initialisation are ill-conditioned (batch norm over a few samples amplifies rounding to
+    ~1 % per parameter, whichever convolutions compute them), so two float32 forms compared
+    with each other say little; each compared with float64 says how far it is from exact."""
+    import jax
+    import jax.numpy as jnp
+
+    from fsjax import model
+
+    original = model._dtype
+    with jax.enable_x64(True):
+        model._dtype = lambda config: jnp.float64
+        try:
+            yield
+        finally:
+            model._dtype = original
