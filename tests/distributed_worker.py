@@ -134,14 +134,13 @@ def exact_step(template, step_fn, current: dict, images, labels) -> dict:
     the reference that each float32 step is measured against (float32's own error depends on
     the CPU's summation order; float64's is ~1e-9 of it)."""
     import jax
-    import jax.numpy as jnp
 
     from fsjax import distributed, train
 
     with float64_network():
-        as64 = lambda x: jnp.asarray(x, jnp.float64) if np.issubdtype(np.asarray(x).dtype, np.floating) else x
-        current64 = jax.tree_util.tree_map(as64, current)
-        state = train.with_tree(template, dict(current64, step=int(current["step"])))
+        as64 = lambda x: np.asarray(x, np.float64) if np.issubdtype(np.asarray(x).dtype, np.floating) else x
+        current64 = jax.tree_util.tree_map(as64, current)  # numpy: the step donates its copy
+        state = train.with_tree(template, dict(jax.device_put(current64), step=int(current["step"])))
         state, metrics = step_fn(state, images, labels)
         after = distributed.host_copy(train.state_tree(state))
         result = step_tree(current64, after)

@@ -21,6 +21,7 @@ along with the batch-norm statistics, the per-step loss and the validation mIoU 
 per-device batch norm, a missing gradient all-reduce or a wrongly assembled batch would break.
 """
 
+import functools
 import json
 import os
 import re
@@ -184,6 +185,20 @@ def _category(key: str) -> str:
     return key.split("]", 1)[0] + "]"
 
 
+@functools.lru_cache(maxsize=1)
+def state_keys() -> frozenset:
+    """The leaves a worker dumps of its train state: params, batch stats, optimizer state."""
+    import jax
+
+    from fsjax import train
+    from fsjax.config import TrainConfig
+    from helpers import SMALL
+
+    state = jax.eval_shape(lambda: train.state_tree(train.create_train_state(SMALL, TrainConfig())))
+    return frozenset(jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_leaves_with_path(
+        {name: state[name] for name in ("params", "batch_stats", "opt_state")}))
+
+
 def assert_same_training(a: dict, b: dict) -> dict:
     """Equal within float error: losses, gradients (Adam moments), batch stats, parameters.
 
@@ -201,7 +216,7 @@ def assert_same_training(a: dict, b: dict) -> dict:
     assert float(a["miou"]) == pytest.approx(float(b["miou"]), abs=1e-4)
     assert int(a["step"]) == int(b["step"])
     keys = [key for key in a if key.startswith("['")]
-    assert len(keys) > 300 and set(keys) == {key for key in b if key.startswith("['")}
+    assert set(keys) == {key for key in b if key.startswith("['")} == state_keys()
     scale = {}
     for key in keys:
         category = _category(key)

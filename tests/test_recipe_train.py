@@ -177,8 +177,9 @@ def test_fit_with_precise_bn_saves_the_statistics_of_its_final_weights(tmp_path,
     """precise_bn: the checkpoint inference loads holds precise_batch_stats of the weights it
     holds (the EMA when kept), measured on the first unaugmented training batches."""
     images, labels = tiny_dataset()
-    config = TrainConfig(epochs=2, samples_per_epoch=8, batch_size=4, eval_every=0, ema=ema,
-                         precise_bn=2)
+    # the train step of the resume tests above (same schedule, augmentation and EMA): one compile
+    config = TrainConfig(epochs=4, samples_per_epoch=8, batch_size=4, learning_rate=1e-3,
+                         eval_every=0, ema=ema, precise_bn=2)
     result = run_fit(tmp_path / "run", images, labels, config)
     model_config, variables, _ = checkpoint.load_for_inference(tmp_path / "run")
     first = [batch for batch, _ in itertools.islice(
