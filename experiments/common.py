@@ -23,6 +23,9 @@ SHARED = ROOT.parent / "shared"
 CAMVID = SHARED / "data" / "camvid"
 PRETRAINED = SHARED / "assets" / "mobilenet_v2_1.0_224_quant.tflite"
 HEADER = "# fsjax experiment results\n"
+# What --quick smoke runs train: a small network (width 0.25, one block per stage) that runs
+# every code path of the paper's at a fraction of its compile time.
+QUICK_MODEL_FLAGS = ["--width", "0.25", "--blocks-per-stage", "1"]
 
 
 def markers(name: str) -> tuple[str, str]:

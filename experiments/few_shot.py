@@ -58,13 +58,13 @@ def quick_setup(args) -> tuple[str, str, str]:
 
     runs = Path(args.runs)
     args.frames, args.epochs, args.samples_per_epoch, args.batch_size, args.size = [2], 1, 4, 2, 32
-    args.pretrained = ""
+    args.pretrained, args.model_flags = "", common.QUICK_MODEL_FLAGS
     spec = "synthetic:?seed=5&width=64&height=48"  # n= is added per run
     init = runs / "quick_init"
     if checkpoint.latest_step(init / checkpoint.LAST) is None:
         argv = ["train", "--data", "synthetic:?seed=6&n=4&width=64&height=48", "--out", str(init),
                 "--epochs", "1", "--samples-per-epoch", "2", "--batch-size", "2", "--size", "32",
-                "--eval-every", "0"]
+                *common.QUICK_MODEL_FLAGS, "--eval-every", "0"]
         if main(argv) != 0:
             raise SystemExit("few_shot: the quick synthetic checkpoint failed to train")
     return spec, with_n(spec, 4), str(init)

@@ -110,7 +110,8 @@ def train_run(spec: str, out: Path, lever_flags: list, seed: int, args) -> None:
         return
     argv = ["train", "--data", spec, "--out", str(out), "--epochs", str(args.epochs),
             "--samples-per-epoch", str(args.samples_per_epoch), "--batch-size", str(args.batch_size),
-            "--size", str(args.size), "--seed", str(seed), "--eval-every", "0", *lever_flags]
+            "--size", str(args.size), *getattr(args, "model_flags", []), "--seed", str(seed),
+            "--eval-every", "0", *lever_flags]
     if args.pretrained:
         argv += ["--pretrained", args.pretrained]
     if done is not None:
@@ -160,6 +161,7 @@ def main(argv=None) -> int:
     if args.quick:
         args.epochs, args.samples_per_epoch, args.batch_size, args.size = 1, 4, 2, 32
         args.seeds, args.pretrained = args.seeds[:1], ""
+        args.model_flags = common.QUICK_MODEL_FLAGS
         spec = quick_dataset(runs / "quick_data")
     else:
         spec = args.data or f"camvid:{args.camvid}?holdout={args.holdout}"
