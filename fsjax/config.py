@@ -107,6 +107,12 @@ class ModelConfig:
         PyTorch transcription fit): full width and every MobileNetV2 block."""
         return self.width == 1.0 and self.blocks_per_stage == 0
 
+    def require_full_size(self, what: str) -> None:
+        """Raise FsjaxError naming ``what`` unless this is the full-size network."""
+        if not self.is_full_size:
+            raise FsjaxError(f"{what} fits the full-size network only (width 1.0, every block), "
+                             f"not width {self.width}, blocks_per_stage {self.blocks_per_stage}")
+
 
 # --------------------------------------------------------------------------- camera
 

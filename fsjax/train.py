@@ -587,10 +587,8 @@ def train_and_evaluate(data: str, out_dir: Path, model_config: ModelConfig,
         raise FsjaxError(f"{pretrained}: --pretrained file not found")
     if pretrained and init:
         raise FsjaxError("--init: give either --init CHECKPOINT or --pretrained TFLITE, not both")
-    if pretrained and not model_config.is_full_size:
-        raise FsjaxError(f"{pretrained}: the pretrained MobileNetV2 fits the full-size network only "
-                         f"(width 1.0, every block), not width {model_config.width}, "
-                         f"blocks_per_stage {model_config.blocks_per_stage}")
+    if pretrained:
+        model_config.require_full_size(f"{pretrained}: the pretrained MobileNetV2")
     if train_config.freeze_backbone and not (pretrained or init or resume):
         raise FsjaxError("--freeze-backbone keeps the backbone as loaded: give --pretrained TFLITE "
                          "(or --init CHECKPOINT), else it would stay random")

@@ -18,7 +18,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from fsjax.config import ModelConfig
-from fsjax.errors import FsjaxError
 from fsjax.model import BN_EPSILON, FEATURE_BLOCKS, block_settings
 from fsjax.ops import same_padding
 
@@ -108,10 +107,7 @@ class FreespaceNetTorch(nn.Module):
 
     def __init__(self, config: ModelConfig = ModelConfig()):
         super().__init__()
-        if not config.is_full_size:
-            raise FsjaxError(f"the PyTorch transcription is of the full-size network only (width 1.0, "
-                             f"every block), not width {config.width}, blocks_per_stage "
-                             f"{config.blocks_per_stage}")
+        config.require_full_size("the PyTorch transcription")
         self.config = config
         self.backbone = Backbone()
         self.head_block_0 = InvertedResidual(96, 6, 160, 1)
