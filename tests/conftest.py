@@ -40,7 +40,7 @@ _compile_seconds = [0.0]
 
 def pytest_addoption(parser):
     parser.addoption("--compile-report", type=int, default=0, metavar="N",
-                     help="list the N slowest tests with their JAX compile and run time")
+                     help="list the N slowest tests: total seconds and, of them, JAX compile seconds")
 
 
 def pytest_configure(config):
