@@ -53,7 +53,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0,
     from fsjax.data import synthetic
     from fsjax.data.spec import load_dataset
     from fsjax.model import FreespaceNet
-    from fsjax.outputs import BAG_NAME
+    from fsjax.outputs import BAG_NAME, SHEET_NAME
 
     preset = PRESETS["quick" if quick else "full"]
     out = Path(out)
@@ -100,7 +100,8 @@ def run(out: str | Path, quick: bool = False, seed: int = 0,
     summary = {"out": str(out), "wall_s": round(time.perf_counter() - started, 1),
                "held_out_scenes": metrics["n_images"], "miou": metrics["miou"],
                "iou_free": metrics["iou_free"], "pretrained": str(weights) if weights else None,
-               "checkpoint": str(run_dir), "overlays": str(navigation / "overlays"),
+               "checkpoint": str(run_dir), "contact_sheet": str(navigation / SHEET_NAME),
+               "overlays": str(navigation / "overlays"),
                "pcd": str(navigation / "pcd"), "bag": str(navigation / BAG_NAME),
                "birdseye": str(navigation / "birdseye.png"), "inputs": str(out / "inputs.png"),
                "scenes": str(frames_dir), "navigation": navigated["line"]}
@@ -114,7 +115,7 @@ def summary_lines(summary: dict) -> list[str]:
              f"  held-out synthetic scenes: {summary['held_out_scenes']}, mIoU "
              f"{summary['miou']:.3f}, freespace IoU {summary['iou_free']:.3f}",
              f"  navigation: {summary['navigation'].removeprefix('fsjax infer: ')}"]
-    lines += [f"  {key:<11} {summary[key]}" for key in
-              ("checkpoint", "scenes", "overlays", "birdseye", "pcd", "bag", "inputs")]
-    lines.append(f"  summary     {Path(summary['out']) / 'summary.json'}")
+    keys = ("contact_sheet", "checkpoint", "scenes", "overlays", "birdseye", "pcd", "bag", "inputs")
+    lines += [f"  {key.replace('_', ' '):<13} {summary[key]}" for key in keys]
+    lines.append(f"  {'summary':<13} {Path(summary['out']) / 'summary.json'}")
     return lines

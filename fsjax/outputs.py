@@ -1,6 +1,7 @@
 """What ``fsjax infer`` writes per frame: overlays (PNGs or a video), PCD files, a rosbag2
-(PointCloud2, LaserScan for polar, OccupancyGrid with the grid), a bird's-eye plot and the
-fused occupancy grid (PNG + ``.npy`` + map_server YAML).
+(PointCloud2, LaserScan for polar, OccupancyGrid with the grid), a bird's-eye plot of all
+frames' points, a contact sheet of the first frames (each overlay beside its own points) and
+the fused occupancy grid (PNG + ``.npy`` + map_server YAML).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from fsjax.ros import messages
 # rosbags.highlevel.AnyReader take a path ending in .bag for a ROS 1 bag file).
 BAG_NAME = "points_bag"
 GRID_NAME = "grid.png"
+SHEET_NAME = "contact_sheet.png"
+SHEET_FRAMES = 8   # frames on the contact sheet: the first ones of the input
 
 
 class InferWriters:
@@ -56,6 +59,7 @@ class InferWriters:
         # LaserScan rays: the polar rays' half-plane, [-pi/2, pi/2] about x forward.
         self.scan = (-math.pi / 2, math.pi / 2, n_points)
         self.birdseye = visualize.BirdsEye.for_camera(camera, model_size)
+        self.sheet = []   # (overlay, its own bird's-eye plot) of the first SHEET_FRAMES frames
         self.counts = {"frames": 0, "points": 0}
 
     @staticmethod
@@ -68,6 +72,10 @@ class InferWriters:
     def _overlay(self, frame, result, index):
         image = visualize.overlay(frame.image, result.free[index], result.uv[index],
                                   result.border_valid[index], result.hit[index], size=self.size)
+        if len(self.sheet) < SHEET_FRAMES:
+            plot = visualize.BirdsEye.for_camera(self.camera, self.size, size_px=max(64, image.shape[0]))
+            plot.add(result.points[index], result.point_valid[index])
+            self.sheet.append((image, plot.image()))
         if not self.as_video:
             visualize.write_png(self.out / "overlays" / f"{frame.name}.png", image)
             return
@@ -113,12 +121,15 @@ class InferWriters:
         if self.bag is not None:
             self.bag.__exit__(None, None, None)
         visualize.write_png(self.out / "birdseye.png", self.birdseye.image())
+        if self.sheet:
+            visualize.write_png(self.out / SHEET_NAME, visualize.contact_sheet(self.sheet))
         if self.grid_spec is not None:
             grid_lib.write_map(self.logodds, self.out / GRID_NAME, self.grid_spec)
 
     def where(self) -> str:
         parts = [f"overlays -> {self.out / ('overlay.mp4' if self.as_video else 'overlays')}",
-                 f"bird's-eye -> {self.out / 'birdseye.png'}"]
+                 f"bird's-eye -> {self.out / 'birdseye.png'}",
+                 f"contact sheet -> {self.out / SHEET_NAME}"]
         if self.pcd:
             parts.append(f"pcd -> {self.pcd}")
         if self.bag:

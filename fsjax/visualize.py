@@ -8,6 +8,7 @@ All functions are host-side and return ``uint8`` RGB numpy images (write them wi
 * :class:`BirdsEye` / :func:`birdseye` -- a top-down plot of base-frame points (x forward = up,
   y left = left), 1 m grid, the robot at the bottom centre.
 * :func:`input_panels` -- RGB | Sobel X | Sobel Y | Laplacian side by side, the network's inputs.
+* :func:`contact_sheet` -- frames, each beside its own bird's-eye plot, in a grid.
 """
 
 from __future__ import annotations
@@ -219,6 +220,36 @@ def input_panels(frame, labels: bool = False) -> np.ndarray:
             cv2.putText(panel, name, (6, int(22 * scale) + 4), cv2.FONT_HERSHEY_SIMPLEX, scale,
                         (255, 255, 0), max(1, int(2 * scale)), cv2.LINE_AA)
     return np.concatenate(panels, axis=1)
+
+
+def contact_sheet(pairs, tile_height: int = 240, per_row: int = 2) -> np.ndarray:
+    """Each (overlay, bird's-eye) pair side by side at ``tile_height`` pixels, ``per_row`` pairs
+    to a row, rows stacked; a short last row is padded white.
+
+    Args:
+      pairs: sequence of ``(overlay, plot)``, each ``(H, W, 3) uint8`` RGB (any sizes).
+      tile_height: height of every tile; widths keep each image's aspect ratio.
+      per_row: pairs per row.
+
+    Returns:
+      ``(rows * tile_height, width, 3) uint8`` RGB, width that of the widest row.
+    """
+    if not pairs or tile_height < 16 or per_row < 1:
+        raise FsjaxError(f"contact sheet: need at least one pair, tile_height >= 16 and "
+                         f"per_row >= 1, got {len(pairs)}, {tile_height}, {per_row}")
+
+    def fit(image):
+        image = np.asarray(image, np.uint8)
+        width = max(1, round(image.shape[1] * tile_height / image.shape[0]))
+        return cv2.resize(image, (width, tile_height), interpolation=cv2.INTER_AREA)
+
+    gap = np.full((tile_height, max(2, tile_height // 40), 3), 255, np.uint8)
+    tiles = [np.concatenate([fit(a), gap, fit(b), gap, gap], axis=1) for a, b in pairs]
+    rows = [np.concatenate(tiles[k:k + per_row], axis=1) for k in range(0, len(tiles), per_row)]
+    width = max(row.shape[1] for row in rows)
+    rows = [np.pad(row, ((0, 0), (0, width - row.shape[1]), (0, 0)), constant_values=255)
+            for row in rows]
+    return np.concatenate(rows, axis=0)
 
 
 def write_png(path: str | Path, image: np.ndarray) -> None:

@@ -33,6 +33,9 @@ def test_demo_quick_writes_every_output(tmp_path, capsys, monkeypatch, assets_di
     assert len(overlays) == 8
     assert cv2.imread(str(overlays[0])).shape == (144, 192, 3)
     assert cv2.imread(str(out / "navigation" / "birdseye.png")) is not None
+    sheet = cv2.imread(summary["contact_sheet"])   # 8 test frames, two to a row
+    assert sheet is not None and sheet.shape[0] == 4 * 240
+    assert "contact sheet" in printed
     assert cv2.imread(str(out / "inputs.png")).shape[1] == 4 * 192
     pcds = sorted((out / "navigation" / "pcd").glob("*.pcd"))
     assert len(pcds) == 8

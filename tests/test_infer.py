@@ -67,6 +67,7 @@ def test_infer_on_camvid_frames(tmp_path, camvid_dir, checkpoint_dir, capsys):
         np.testing.assert_allclose(intensity, blur_factor(frame), rtol=1e-4)
         counts.append(len(points))
     assert cv2.imread(str(out / "birdseye.png")).shape == (480, 480, 3)
+    check_contact_sheet(out / "contact_sheet.png", out, sources)
 
     # rosbag2 bag directory named without the ROS 1 ".bag" suffix: both readers open it.
     messages = read_bag(out / "points_bag")
@@ -177,6 +178,39 @@ def test_overlay_tints_free_space_and_draws_border_points():
     u, v = visualize.border_to_frame(uv[:1], 32, (48, 64))[0]
     assert tuple(out[int(round(v)), int(round(u))]) == visualize.HIT_COLOR
     assert np.array_equal(out[20:24, 8:14], frame[20:24, 8:14])   # invalid point not drawn
+
+
+def check_contact_sheet(path, out, sources) -> None:
+    """Each frame's tile on the sheet is its own overlay beside a plot of its own points only."""
+    from fsjax.config import CameraConfig
+
+    sheet = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+    camera = CameraConfig.default_for(480, 360)
+    per_row = 2
+    assert sheet.shape[0] == 240 * -(-len(sources) // per_row)
+    pairs = []
+    for source in sources:
+        overlay = cv2.cvtColor(cv2.imread(str(out / "overlays" / f"{source.stem}.png")),
+                               cv2.COLOR_BGR2RGB)
+        plot = visualize.BirdsEye.for_camera(camera, MODEL.size, size_px=overlay.shape[0])
+        plot.add(read_pcd(out / "pcd" / f"{source.stem}.pcd")[0])
+        pairs.append((overlay, plot.image()))
+    np.testing.assert_array_equal(sheet, visualize.contact_sheet(pairs, 240, per_row))
+    # not the pile of every frame's points that birdseye.png is
+    piled = [(overlay, visualize.birdseye(np.zeros((0, 3)))) for overlay, _ in pairs]
+    assert not np.array_equal(sheet, visualize.contact_sheet(piled, 240, per_row))
+
+
+def test_contact_sheet_puts_each_frame_beside_its_plot():
+    red, blue = np.zeros((30, 40, 3), np.uint8), np.zeros((60, 60, 3), np.uint8)
+    red[..., 0], blue[..., 2] = 255, 255
+    sheet = visualize.contact_sheet([(red, blue)] * 3, tile_height=20, per_row=2)
+    assert sheet.shape[0] == 40                                # 3 pairs, 2 to a row: 2 rows
+    left, right = sheet[:20, :27], sheet[:20, 29:49]           # 40x30 -> 27x20, gap 2, 60 -> 20
+    assert (left[..., 0] == 255).all() and (right[..., 2] == 255).all()
+    assert (sheet[20:, sheet.shape[1] // 2 + 1:] == 255).all()  # the short last row: white
+    with pytest.raises(Exception, match="at least one pair"):
+        visualize.contact_sheet([])
 
 
 def test_birdseye_puts_points_ahead_up_and_left_left():
