@@ -38,6 +38,8 @@ from fsjax.errors import FsjaxError
 MOBILENET_V2_BLOCKS = ((1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2),
                        (6, 96, 3, 1), (6, 160, 3, 2), (6, 320, 1, 1))
 FEATURE_BLOCKS = 13
+# FreespaceNet's inverted residuals after the backbone: (expansion, filters, stride), no dilation.
+HEAD_BLOCKS = ((6, 160, 1), (6, 160, 1))
 # Keras MobileNetV2's batch-norm epsilon (the pretrained weights were trained with it).
 BN_EPSILON = 1e-3
 # Running-statistics decay. Keras uses 0.999, but the TFLite weights come with batch norm folded
@@ -339,8 +341,8 @@ class FreespaceNet(nn.Module):
             image, train and not freeze_backbone)
         if freeze_backbone:
             x = jax.lax.stop_gradient(x)
-        for i in range(min(2, cfg.blocks_per_stage or 2)):
-            x = block(6, wide(160), 1, name=f"head_block_{i}")(x, train)
+        for i, (expansion, filters, stride) in enumerate(HEAD_BLOCKS[:cfg.blocks_per_stage or None]):
+            x = block(expansion, wide(filters), stride, name=f"head_block_{i}")(x, train)
         x = ConvBN(wide(256), 1, config=cfg, kernels=kernels, name="head_conv")(x, train)
         if cfg.pyramid:
             x = AtrousPyramid(wide(256), kernels=kernels, dtype=dtype, name="pyramid")(x)
