@@ -1,6 +1,8 @@
-"""ImageNet MobileNetV2 weights from TensorFlow Lite files, mapped onto :mod:`fsjax.model`.
+"""MobileNetV2 weights from TensorFlow Lite files, mapped onto :mod:`fsjax.model`.
 
-Known to work (docs/DESIGN.md, "Pretrained weights"), both in ``../shared/assets``:
+Two layouts are known (docs/DESIGN.md, "Pretrained weights"); a file is read as the one it fits.
+
+The ImageNet classifier (stem, 17 blocks at output stride 32, 1x1 conv 1280, logits):
 
 * ``mobilenet_v2_1.0_224_quant.tflite``, the official TF-slim model: uint8 weights with one
   scale and zero point per tensor.
@@ -10,8 +12,26 @@ Known to work (docs/DESIGN.md, "Pretrained weights"), both in ``../shared/assets
 Both have 1001 classes (index 0 = "background", as in ``imagenet_labels.txt``). Float32/float16
 files with the same graph are read the same way (their tensors have no quantization).
 
+DeepLabV3+ on ADE20K (stem, 17 blocks at output stride 16, then a segmentation head):
+
+* ``deeplabv3_mnv2_ade20k_uint8.tflite``: uint8, one scale per tensor, ReLU6 left to the
+  output tensors' [0, 6] range instead of fused.
+* ``deeplabv3_mnv2_ade20k_int8.tflite``: int8, one scale per output channel.
+
+What maps onto FreespaceNet (:func:`load_into`):
+
+* stem and blocks 0-12 -> ``backbone``: the same in both layouts.
+* DeepLab's block 13 -> ``head_block_0``: at output stride 16 its stride is 1, as fsjax's.
+* not DeepLab's block 14 -> ``head_block_1``: same shapes, but DeepLab dilates it by 2.
+* not ImageNet's block 13 -> ``head_block_0``: stride 2 there, 1 in fsjax.
+* not DeepLab's ``aspp0`` / ``image_pooling`` (320 -> 256) -> ``head_conv`` (160 -> 256).
+* not DeepLab's ``concat_projection`` (512 -> 256) -> ``pyramid/fuse`` (1024 -> 256).
+* not DeepLab's decoder (depthwise-separable, stride 4, 304 in) -> fsjax's (3x3 dense, 384 in).
+* not DeepLab's ``logits/semantic`` (32 classes, 128x128) -> ``classifier`` (2 classes).
+
 The files keep only the graph's convolutions, in order: stem, then each block's expand
-(absent in block 0), depthwise and project, then the 1x1 conv 1280 and the logits. Batch norm
+(absent in block 0), depthwise and project, then the classifier's 1x1 conv 1280 and logits
+or DeepLab's head (which this module reads no further). Batch norm
 is folded into conv + bias there, so a folded conv ``(W, b)`` becomes a :class:`~fsjax.model.ConvBN`
 whose batch norm is the identity plus ``b`` (scale 1, bias b, mean 0, var 1 - eps) and stays
 trainable for fine-tuning.
@@ -65,23 +85,27 @@ class FoldedConv:
       kernel: ``(kh, kw, in, out)`` float32 (HWIO); depthwise ``(kh, kw, 1, C)``.
       bias: ``(out,)`` float32.
       stride: spatial stride (the same along both axes).
+      dilation: kernel dilation (the same along both axes).
       depthwise: whether it is a depthwise convolution.
-      activation: fused activation, ``"relu6"`` or ``"none"``.
+      activation: its activation, ``"relu6"`` or ``"none"``.
       tensor: the weight tensor's name in the file (for messages).
+      operator: the operator's index in the file's graph.
     """
 
     name: str
     kernel: np.ndarray
     bias: np.ndarray
     stride: int
+    dilation: int
     depthwise: bool
     activation: str
     tensor: str
+    operator: int
 
 
 @dataclasses.dataclass(frozen=True)
 class _Layer:
-    """What the Flax classifier expects of one convolution (``out=None``: any width)."""
+    """What a Flax layer (or a file's layout) expects of one convolution (``out=None``: any width)."""
 
     name: str
     kernel_size: int
@@ -90,22 +114,86 @@ class _Layer:
     stride: int
     depthwise: bool
     activation: str
+    dilation: int = 1
+
+
+def _block_layers(prefix: str, in_features: int, expansion: int, filters: int, stride: int,
+                  dilation: int = 1) -> list[_Layer]:
+    """The convolutions of one inverted residual (``model.InvertedResidual``) named ``prefix``."""
+    hidden = in_features * expansion
+    layers = []
+    if expansion != 1:
+        layers.append(_Layer(f"{prefix}/expand", 1, in_features, hidden, 1, False, "relu6"))
+    layers.append(_Layer(f"{prefix}/depthwise", 3, hidden, hidden, stride, True, "relu6", dilation))
+    layers.append(_Layer(f"{prefix}/project", 1, hidden, filters, 1, False, "none"))
+    return layers
+
+
+def _mobilenet_layers(num_blocks: int, output_stride: int | None = None) -> list[_Layer]:
+    """Stem + the first ``num_blocks`` blocks, in the order a TFLite graph runs them.
+
+    With ``output_stride``, TF-slim's atrous rule (DeepLab): once the features reach that
+    stride, each later stride becomes 1 and multiplies the following blocks' dilation instead.
+    """
+    layers = [_Layer("backbone/stem", 3, 3, 32, 2, False, "relu6")]
+    channels, current, rate = 32, 2, 1
+    for i, (expansion, filters, stride) in enumerate(model.block_settings(num_blocks)):
+        if output_stride is not None and current == output_stride:
+            stride, dilation, rate = 1, rate, rate * stride
+        else:
+            dilation, current = 1, current * stride
+        layers += _block_layers(f"backbone/block_{i}", channels, expansion, filters, stride, dilation)
+        channels = filters
+    return layers
 
 
 def _architecture() -> list[_Layer]:
     """The convolutions of ``MobileNetV2Classifier``, in the order the TFLite graph runs them."""
-    layers = [_Layer("backbone/stem", 3, 3, 32, 2, False, "relu6")]
-    channels = 32
-    for i, (expansion, filters, stride) in enumerate(model.block_settings(CLASSIFIER_BLOCKS)):
-        hidden = channels * expansion
-        if expansion != 1:
-            layers.append(_Layer(f"backbone/block_{i}/expand", 1, channels, hidden, 1, False, "relu6"))
-        layers.append(_Layer(f"backbone/block_{i}/depthwise", 3, hidden, hidden, stride, True, "relu6"))
-        layers.append(_Layer(f"backbone/block_{i}/project", 1, hidden, filters, 1, False, "none"))
-        channels = filters
+    layers = _mobilenet_layers(CLASSIFIER_BLOCKS)
+    channels = layers[-1].out_features
     layers.append(_Layer("head_conv", 1, channels, HEAD_FEATURES, 1, False, "relu6"))
     layers.append(_Layer("logits", 1, HEAD_FEATURES, None, 1, False, "none"))
     return layers
+
+
+@dataclasses.dataclass(frozen=True)
+class _Layout:
+    """A known graph: its MobileNetV2 convolutions, and whether more (a head not read) follow."""
+
+    description: str
+    layers: tuple[_Layer, ...]
+    head_follows: bool
+
+
+# Tried in this order; a file that fits neither is reported against the one it follows furthest.
+_LAYOUTS = (
+    _Layout("ImageNet MobileNetV2 classifier", tuple(_architecture()), False),
+    _Layout("DeepLabV3+ MobileNetV2 at output stride 16", tuple(_mobilenet_layers(CLASSIFIER_BLOCKS, 16)),
+            True),
+)
+_KNOWN = "known: width-1.0 " + " or ".join(layout.description for layout in _LAYOUTS)
+
+
+def _flax_shape(layer: _Layer) -> tuple:
+    """The kernel shape ``layer`` has in Flax (HWIO; depthwise ``(k, k, 1, C)``); None: any."""
+    k = layer.kernel_size
+    return (k, k, 1, layer.in_features) if layer.depthwise else (k, k, layer.in_features,
+                                                                 layer.out_features)
+
+
+def _computes(conv: FoldedConv, layer: _Layer) -> bool:
+    """Whether the file's ``conv`` computes what ``layer`` computes (shapes, stride, dilation,
+    activation): the one rule for which of a file's layers an fsjax layer takes."""
+    return (conv.depthwise == layer.depthwise and conv.stride == layer.stride
+            and conv.dilation == layer.dilation and conv.activation == layer.activation
+            and conv.kernel.ndim == 4
+            and all(e is None or e == s for e, s in zip(_flax_shape(layer), conv.kernel.shape)))
+
+
+def _describe(kernel_shape: tuple, depthwise: bool, stride: int, dilation: int, activation: str) -> str:
+    kind = "depthwise conv" if depthwise else "conv"
+    return (f"a {kind} {tuple('*' if d is None else d for d in kernel_shape)}, stride {stride}, "
+            f"dilation {dilation}, {activation}")
 
 
 def dequantize(values: np.ndarray, scale: np.ndarray, zero_point: np.ndarray,
@@ -214,6 +302,18 @@ class _Graph:
         return found
 
 
+def _clamps_to_relu6(graph: _Graph, tensor: int) -> bool:
+    """Whether an integer tensor can hold only [0, 6] (to within one step)."""
+    t = graph.graph.Tensors(tensor)
+    quant, dtype = t.Quantization(), _NUMPY_TYPES.get(t.Type())
+    if quant is None or quant.ScaleLength() != 1 or dtype is None or dtype.kind == "f":
+        return False
+    scale = float(quant.ScaleAsNumpy()[0])
+    zero_point = int(quant.ZeroPointAsNumpy()[0]) if quant.ZeroPointLength() else 0
+    info = np.iinfo(dtype)
+    return zero_point == info.min and abs((info.max - zero_point) * scale - 6.0) <= scale
+
+
 def _options(graph: _Graph, k: int, opcode: int):
     """(stride_h, stride_w, dilation_h, dilation_w, padding, activation, depth_multiplier)."""
     table = graph.graph.Operators(k).BuiltinOptions()
@@ -237,6 +337,10 @@ def _read_conv(graph: _Graph, k: int, layer: _Layer) -> FoldedConv:
     kernel = graph.constant(inputs[1])
     stride_h, stride_w, dil_h, dil_w, padding, activation, multiplier = _options(graph, k, opcode)
     activation = _ACTIVATIONS.get(activation, str(activation))
+    output = int(graph.graph.Operators(k).OutputsAsNumpy()[0])
+    if activation == "none" and opcode != _FULLY_CONNECTED and _clamps_to_relu6(graph, output):
+        # An integer kernel clamps to its output type's range; [0, 6] there is ReLU6.
+        activation = "relu6"
 
     kind = "depthwise conv" if layer.depthwise else "conv"
     ks, out = layer.kernel_size, layer.out_features
@@ -246,17 +350,18 @@ def _read_conv(graph: _Graph, k: int, layer: _Layer) -> FoldedConv:
     ok_op = opcode == (_DEPTHWISE if layer.depthwise else _CONV) or (
         layer.name == "logits" and opcode == _FULLY_CONNECTED)
     ok_shape = kernel.ndim == 4 and all(e is None or e == s for e, s in zip(expected, kernel.shape))
-    ok_options = (stride_h == stride_w == layer.stride and dil_h == dil_w == 1 and multiplier == 1
-                  and (ks == 1 or padding == tflite.Padding.SAME) and activation == layer.activation)
+    ok_options = (stride_h == stride_w == layer.stride and dil_h == dil_w == layer.dilation
+                  and multiplier == 1 and (ks == 1 or padding == tflite.Padding.SAME)
+                  and activation == layer.activation)
     if not (ok_op and ok_shape and ok_options):
         want = tuple("*" if e is None else e for e in expected)
         raise FsjaxError(
             f"{path}: operator {k} ('{weight_name}') should be MobileNetV2's {layer.name}, a {kind} "
-            f"with weights {want}, stride {layer.stride}, SAME padding, {layer.activation}; it is "
-            f"{tflite.utils.opcode2name(opcode)} with weights {tuple(kernel.shape)}, stride "
-            f"{stride_h}x{stride_w}, dilation {dil_h}x{dil_w}, "
+            f"with weights {want}, stride {layer.stride}, dilation {layer.dilation}, SAME padding, "
+            f"{layer.activation}; it is {tflite.utils.opcode2name(opcode)} with weights "
+            f"{tuple(kernel.shape)}, stride {stride_h}x{stride_w}, dilation {dil_h}x{dil_w}, "
             f"{'SAME' if padding == tflite.Padding.SAME else 'VALID'} padding, {activation} "
-            f"(only width-1.0 MobileNetV2 files are supported)")
+            f"(not a known MobileNetV2 layout; {_KNOWN})")
     out_features = kernel.shape[3] if layer.depthwise else kernel.shape[0]
     if len(inputs) > 2 and inputs[2] >= 0:
         bias = graph.constant(inputs[2]).reshape(-1)
@@ -267,43 +372,61 @@ def _read_conv(graph: _Graph, k: int, layer: _Layer) -> FoldedConv:
                          f"expected ({out_features},)")
     # TFLite stores conv weights OHWI and depthwise 1HWC; Flax wants HWIO and (kh, kw, 1, C).
     kernel = kernel.transpose(1, 2, 0, 3) if layer.depthwise else kernel.transpose(1, 2, 3, 0)
-    return FoldedConv(layer.name, np.ascontiguousarray(kernel), bias, layer.stride,
-                      layer.depthwise, activation, weight_name)
+    return FoldedConv(layer.name, np.ascontiguousarray(kernel), bias, layer.stride, layer.dilation,
+                      layer.depthwise, activation, weight_name, k)
+
+
+def _match(graph: _Graph, conv_ops: list[int], layout: _Layout
+           ) -> tuple[list[FoldedConv], FsjaxError | None]:
+    """The file's convolutions read as ``layout``'s, and the error where it stops fitting."""
+    path, layers = graph.path, layout.layers
+    convs = []
+    for i, (k, layer) in enumerate(zip(conv_ops, layers)):
+        ancestors = graph.conv_ancestors(int(graph.graph.Operators(k).InputsAsNumpy()[0]))
+        if (i == 0 and ancestors) or (i > 0 and conv_ops[i - 1] not in ancestors):
+            return convs, FsjaxError(f"{path}: operator {k} does not follow the previous convolution; "
+                                     f"the graph is not a MobileNetV2 chain")
+        try:
+            convs.append(_read_conv(graph, k, layer))
+        except FsjaxError as exc:
+            return convs, exc
+    if len(conv_ops) > len(layers) and not layout.head_follows:
+        return convs, FsjaxError(f"{path}: has {len(conv_ops)} convolutions, more than the "
+                                 f"{layout.description}'s {len(layers)} ({_KNOWN})")
+    return convs, None
 
 
 def load_tflite_weights(path: str | Path) -> list[FoldedConv]:
-    """Every convolution of a MobileNetV2 TFLite file, dequantized, in graph order.
+    """Every MobileNetV2 convolution of a TFLite file, dequantized, in graph order.
 
     The file's CONV_2D / DEPTHWISE_CONV_2D (and a FULLY_CONNECTED logits layer) are matched in
-    order to the convolutions of :class:`~fsjax.model.MobileNetV2Classifier` (stem, 17 blocks'
-    expand/depthwise/project, ``head_conv``, ``logits``); each must have the expected kernel
-    shape, stride and fused activation and read the previous one's output. A file may stop
-    early (a headless feature extractor); callers check that what they need is there.
+    order to a known layout's convolutions: the ImageNet classifier's
+    (:class:`~fsjax.model.MobileNetV2Classifier`: stem, 17 blocks' expand/depthwise/project,
+    ``head_conv``, ``logits``), else DeepLabV3+'s (stem and 17 blocks at output stride 16:
+    block 13 at stride 1, blocks 14-16 dilated by 2; its segmentation head is not read). Each
+    must have the expected kernel shape, stride, dilation and activation and read the previous
+    one's output. A file may stop early (a headless feature extractor); callers check that what
+    they need is there (and that it computes what their layer computes).
 
     Args:
       path: a ``.tflite`` file.
     Returns:
-      ``FoldedConv`` list, at most 53 long (52 for stem + blocks + head_conv, then logits).
+      ``FoldedConv`` list named as in the classifier, at most 53 long (52 for stem + blocks +
+      head_conv, then logits; 51 for DeepLab).
     Raises:
-      FsjaxError: missing, not TFLite, truncated or corrupt file, or not a width-1.0 MobileNetV2.
+      FsjaxError: missing, not TFLite, truncated or corrupt file, or neither known layout
+        (the message names the first layer where the file departs from the nearer one).
     """
     path = Path(path)
     try:
         graph = _Graph(path)
         conv_ops = [k for k in range(graph.graph.OperatorsLength())
                     if graph.opcode(k) in (_CONV, _DEPTHWISE, _FULLY_CONNECTED)]
-        layers = _architecture()
-        if len(conv_ops) > len(layers):
-            raise FsjaxError(f"{path}: has {len(conv_ops)} convolutions, more than MobileNetV2's "
-                             f"{len(layers)} (only width-1.0 MobileNetV2 files are supported)")
-        convs = []
-        for i, (k, layer) in enumerate(zip(conv_ops, layers)):
-            ancestors = graph.conv_ancestors(int(graph.graph.Operators(k).InputsAsNumpy()[0]))
-            if (i == 0 and ancestors) or (i > 0 and conv_ops[i - 1] not in ancestors):
-                raise FsjaxError(f"{path}: operator {k} does not follow the previous convolution; "
-                                 f"the graph is not a MobileNetV2 chain")
-            convs.append(_read_conv(graph, k, layer))
-        return convs
+        results = [_match(graph, conv_ops, layout) for layout in _LAYOUTS]
+        for convs, error in results:
+            if error is None:
+                return convs
+        raise max(results, key=lambda result: len(result[0]))[1]  # ties: the first layout
     except FsjaxError:
         raise
     except (IndexError, struct.error, ValueError, TypeError, AttributeError, UnicodeDecodeError) as exc:
@@ -322,16 +445,29 @@ def _conv_bn_variables(conv: FoldedConv) -> tuple[dict, dict]:
     return params, stats
 
 
-def _variables(convs: list[FoldedConv], names: list[str], prefix: str, path: Path, what: str) -> dict:
-    """``{'params', 'batch_stats'}`` holding the convs ``names`` (prefix stripped from paths)."""
+def _take(convs: list[FoldedConv], layers: list[_Layer], path: Path, what: str) -> list[FoldedConv]:
+    """The file's convs named as ``layers``; raises unless each computes what its layer does."""
     by_name = {c.name: c for c in convs}
-    missing = [n for n in names if n not in by_name]
+    missing = [layer.name for layer in layers if layer.name not in by_name]
     if missing:
         raise FsjaxError(f"{path}: has {len(convs)} MobileNetV2 convolutions, {what} needs "
-                         f"{len(names)} (first missing: {missing[0]})")
+                         f"{len(layers)} (first missing: {missing[0]})")
+    for layer in layers:
+        conv = by_name[layer.name]
+        if not _computes(conv, layer):
+            raise FsjaxError(
+                f"{path}: {layer.name} is "
+                f"{_describe(conv.kernel.shape, conv.depthwise, conv.stride, conv.dilation, conv.activation)}"
+                f" in the file; {what} needs "
+                f"{_describe(_flax_shape(layer), layer.depthwise, layer.stride, layer.dilation, layer.activation)}")
+    return [by_name[layer.name] for layer in layers]
+
+
+def _variables(convs: list[FoldedConv], prefix: str) -> dict:
+    """``{'params', 'batch_stats'}`` holding ``convs`` (``prefix`` stripped from their names)."""
     params, stats = {}, {}
-    for name in names:
-        conv = by_name[name]
+    for conv in convs:
+        name = conv.name
         key = tuple(name[len(prefix):].split("/"))
         if name == "logits":
             params[key + ("kernel",)] = conv.kernel
@@ -349,40 +485,80 @@ def backbone_variables(path: str | Path, num_blocks: int = model.FEATURE_BLOCKS)
 
     Args:
       path: a MobileNetV2 ``.tflite`` file.
-      num_blocks: how many inverted-residual blocks (0..17; FreespaceNet uses 13).
+      num_blocks: how many inverted-residual blocks (0..17; FreespaceNet uses 13; DeepLab files
+        have 13 that compute what ``MobileNetV2Features`` computes).
     Returns:
       numpy float32 trees with keys ``stem``, ``block_0`` .. ``block_{num_blocks-1}``.
     """
     path = Path(path)
     if not 0 <= num_blocks <= CLASSIFIER_BLOCKS:
         raise FsjaxError(f"num_blocks must be in 0..{CLASSIFIER_BLOCKS}, got {num_blocks}")
-    names = [layer.name for layer in _architecture() if layer.name == "backbone/stem"
-             or any(layer.name.startswith(f"backbone/block_{i}/") for i in range(num_blocks))]
-    return _variables(load_tflite_weights(path), names, "backbone/", path,
-                      f"a {num_blocks}-block backbone")
+    convs = _take(load_tflite_weights(path), _mobilenet_layers(num_blocks), path,
+                  f"a {num_blocks}-block backbone")
+    return _variables(convs, "backbone/")
 
 
 def classifier_variables(path: str | Path) -> dict:
     """``{'params', 'batch_stats'}`` of the full ``MobileNetV2Classifier`` from a TFLite file.
 
     Build the classifier with ``num_classes = variables['params']['logits']['bias'].shape[0]``
-    (1001 for both known files: index 0 is "background").
+    (1001 for both known ImageNet files: index 0 is "background").
     """
     path = Path(path)
-    names = [layer.name for layer in _architecture()]
-    return _variables(load_tflite_weights(path), names, "", path, "the classifier")
+    return _variables(_take(load_tflite_weights(path), _architecture(), path, "the classifier"), "")
+
+
+def freespace_layers(path: str | Path, num_blocks: int = model.FEATURE_BLOCKS,
+                     head_blocks: int = len(model.HEAD_BLOCKS)) -> list[FoldedConv]:
+    """The file's convolutions that FreespaceNet takes, named by FreespaceNet's variables.
+
+    Always the stem and blocks ``0 .. num_blocks-1`` (``backbone/...``). Then, for as long as it
+    holds, the file's block ``num_blocks + i`` as ``head_block_i`` when it computes what
+    FreespaceNet's does (:data:`fsjax.model.HEAD_BLOCKS`: shapes, stride 1, no dilation):
+    DeepLab's block 13 (stride 1 at output stride 16) does; ImageNet's block 13 (stride 2) and
+    DeepLab's block 14 (dilation 2) do not.
+
+    Args:
+      path: a MobileNetV2 ``.tflite`` file.
+      num_blocks: the backbone's blocks (FreespaceNet: 13).
+      head_blocks: how many of FreespaceNet's head blocks the model has (0..2).
+    Returns:
+      ``FoldedConv`` list in graph order; ``operator`` says which of the file's ops each one is.
+    """
+    path = Path(path)
+    convs = load_tflite_weights(path)
+    taken = _take(convs, _mobilenet_layers(num_blocks), path, f"a {num_blocks}-block backbone")
+    by_name = {c.name: c for c in convs}
+    channels = taken[-1].kernel.shape[-1]
+    for i, (expansion, filters, stride) in enumerate(model.HEAD_BLOCKS[:head_blocks]):
+        wanted = _block_layers(f"head_block_{i}", channels, expansion, filters, stride)
+        in_file = _block_layers(f"backbone/block_{num_blocks + i}", channels, expansion, filters, stride)
+        found = [by_name.get(layer.name) for layer in in_file]
+        if not all(conv is not None and _computes(conv, layer) for conv, layer in zip(found, wanted)):
+            break
+        taken += [dataclasses.replace(conv, name=layer.name) for conv, layer in zip(found, wanted)]
+        channels = filters
+    return taken
+
+
+def freespace_variables(path: str | Path, num_blocks: int = model.FEATURE_BLOCKS,
+                        head_blocks: int = len(model.HEAD_BLOCKS)) -> dict:
+    """``{'params', 'batch_stats'}`` of the FreespaceNet parts a TFLite file initialises:
+    ``backbone`` and the ``head_block_i`` of :func:`freespace_layers` (top-level keys)."""
+    return _variables(freespace_layers(path, num_blocks, head_blocks), "")
 
 
 def load_into(variables: Mapping[str, Any], path: str | Path) -> dict:
-    """FreespaceNet variables with their ``backbone`` replaced by a TFLite file's weights.
+    """FreespaceNet variables with the parts a TFLite file has replaced by its weights.
 
+    The ``backbone`` always; for a DeepLab file also ``head_block_0`` (:func:`freespace_layers`).
     Every other leaf is kept as it is. Each replaced leaf keeps its shape, dtype and (for
     ``jax.Array`` leaves) its sharding. The number of blocks is read off the variables.
 
     Args:
       variables: ``{'params', 'batch_stats'}`` of :class:`~fsjax.model.FreespaceNet` (e.g. from
         :func:`fsjax.model.init_variables`).
-      path: a MobileNetV2 ``.tflite`` file.
+      path: a MobileNetV2 ``.tflite`` file (ImageNet classifier or DeepLabV3+ layout).
     Returns:
       a new variables dict (the input is not modified).
     Raises:
@@ -391,26 +567,29 @@ def load_into(variables: Mapping[str, Any], path: str | Path) -> dict:
     path = Path(path)
     variables = flax.core.unfreeze(variables)
     try:
-        current = {c: variables[c]["backbone"] for c in ("params", "batch_stats")}
+        backbone, _ = variables["params"]["backbone"], variables["batch_stats"]["backbone"]
     except (KeyError, TypeError):
         raise FsjaxError(f"{path}: the variables to load into have no params/batch_stats 'backbone' "
                          f"(not FreespaceNet variables)") from None
-    num_blocks = sum(1 for key in current["params"] if key.startswith("block_"))
-    loaded = backbone_variables(path, num_blocks)
-    for collection, old_tree in current.items():
-        old, new = traverse_util.flatten_dict(old_tree), traverse_util.flatten_dict(loaded[collection])
-        if set(old) != set(new):
-            extra = sorted("/".join(k) for k in set(old) ^ set(new))
-            raise FsjaxError(f"{path}: backbone {collection} do not match the model's: "
-                             f"{', '.join(extra[:3])} differ")
-        replaced = {}
-        for key, old_leaf in old.items():
-            value = new[key]
-            if tuple(value.shape) != tuple(old_leaf.shape):
-                raise FsjaxError(f"{path}: backbone/{'/'.join(key)} has shape {value.shape} in the "
-                                 f"file, {tuple(old_leaf.shape)} in the model")
-            value = value.astype(old_leaf.dtype)
-            replaced[key] = (jax.device_put(value, old_leaf.sharding)
-                             if isinstance(old_leaf, jax.Array) else value)
-        variables[collection]["backbone"] = traverse_util.unflatten_dict(replaced)
+    num_blocks = sum(1 for key in backbone if key.startswith("block_"))
+    head_blocks = sum(1 for key in variables["params"] if key.startswith("head_block_"))
+    loaded = freespace_variables(path, num_blocks, head_blocks)
+    for collection in ("params", "batch_stats"):
+        for part, new_tree in loaded[collection].items():
+            old = traverse_util.flatten_dict(variables[collection][part])
+            new = traverse_util.flatten_dict(new_tree)
+            if set(old) != set(new):
+                extra = sorted("/".join(k) for k in set(old) ^ set(new))
+                raise FsjaxError(f"{path}: {part} {collection} do not match the model's: "
+                                 f"{', '.join(extra[:3])} differ")
+            replaced = {}
+            for key, old_leaf in old.items():
+                value = new[key]
+                if tuple(value.shape) != tuple(old_leaf.shape):
+                    raise FsjaxError(f"{path}: {part}/{'/'.join(key)} has shape {value.shape} in the "
+                                     f"file, {tuple(old_leaf.shape)} in the model")
+                value = value.astype(old_leaf.dtype)
+                replaced[key] = (jax.device_put(value, old_leaf.sharding)
+                                 if isinstance(old_leaf, jax.Array) else value)
+            variables[collection][part] = traverse_util.unflatten_dict(replaced)
     return variables

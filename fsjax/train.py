@@ -569,8 +569,8 @@ def train_and_evaluate(data: str, out_dir: Path, model_config: ModelConfig,
       out_dir: the run's folder (checkpoints, ``best/``, metrics.jsonl, tensorboard/).
       val_data / val_split: the validation set (default: ``data``'s val split; none is fine
         when ``data`` has none and ``val_data`` is not given).
-      pretrained: an ImageNet MobileNetV2 ``.tflite`` for the backbone (else from scratch,
-        with a warning).
+      pretrained: a MobileNetV2 ``.tflite`` for the backbone, ImageNet or DeepLabV3+ ADE20K
+        (:func:`fsjax.pretrained.load_into`; else from scratch, with a warning).
       init: a checkpoint folder to start from (e.g. a model trained on synthetic scenes,
         fine-tuned here on a few real frames); its model config must match.
       resume: continue the run in ``out_dir`` exactly where it stopped.

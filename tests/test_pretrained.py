@@ -1,14 +1,18 @@
 """Tests for fsjax.pretrained: TFLite MobileNetV2 weights onto the Flax model.
 
 The proof that the mapping is right: the Flax MobileNetV2 classifier with the imported
-weights classifies cat.bmp like the TFLite interpreter running the same file does.
+weights classifies cat.bmp like the TFLite interpreter running the same file does, and every
+layer FreespaceNet takes from a file (ImageNet or DeepLab) computes what the graph's own
+intermediate activations say, to within the graph's quantization.
 """
 
+import dataclasses
 import functools
 import struct
 from pathlib import Path
 
 import cv2
+import flax.linen as nn
 import jax
 import numpy as np
 import pytest
@@ -21,6 +25,8 @@ from fsjax.errors import FsjaxError
 
 QUANT = "mobilenet_v2_1.0_224_quant.tflite"
 PTQ = "tf2_mobilenet_v2_1.0_224_ptq.tflite"
+ADE_UINT8 = "deeplabv3_mnv2_ade20k_uint8.tflite"
+ADE_INT8 = "deeplabv3_mnv2_ade20k_int8.tflite"
 EGYPTIAN_CAT = 286  # line 287 of imagenet_labels.txt ("background" is index 0)
 
 
@@ -30,23 +36,21 @@ def _classifier_apply(num_classes: int):
     return jax.jit(model.MobileNetV2Classifier(num_classes, ModelConfig(size=224)).apply)
 
 
-def _cat_image(assets: Path) -> np.ndarray:
-    """cat.bmp as the classifiers expect it: ``(224, 224, 3)`` float32 RGB in [-1, 1].
+def _cat_image(assets: Path, size: int = 224) -> np.ndarray:
+    """cat.bmp as the networks expect it: ``(size, size, 3)`` float32 RGB in [-1, 1].
 
-    Resized straight to 224x224 (no crop) with area interpolation: an antialiased
+    Resized straight to size x size (no crop) with area interpolation: an antialiased
     downscale, like the PIL resize of the Coral classification example the image is from.
     """
     bgr = cv2.imread(str(assets / "cat.bmp"))
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    rgb = cv2.resize(rgb, (224, 224), interpolation=cv2.INTER_AREA)
+    rgb = cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)
     return rgb.astype(np.float32) / 127.5 - 1.0
 
 
-def _tflite_logits(path: Path, image: np.ndarray) -> np.ndarray:
-    """The TFLite graph's pre-softmax logits ``(classes,)``, dequantized, for a [-1, 1] image.
+def _invoked(path: Path, image: np.ndarray):
+    """A TFLite interpreter that has run ``path`` on a [-1, 1] image, every tensor kept.
 
-    The graph ends in SOFTMAX with a uint8 output quantized in steps of 1/256, so most
-    probabilities read 0; the softmax's input (the quantized logits) is the fair comparison.
     The image is quantized per the input tensor's (scale, zero point), as the graph expects.
     """
     from ai_edge_litert.interpreter import Interpreter, OpResolverType
@@ -61,6 +65,16 @@ def _tflite_logits(path: Path, image: np.ndarray) -> np.ndarray:
     quantized = np.clip(np.round(image / scale + zero_point), info.min, info.max).astype(inp["dtype"])
     interpreter.set_tensor(inp["index"], quantized[None])
     interpreter.invoke()
+    return interpreter
+
+
+def _tflite_logits(path: Path, image: np.ndarray) -> np.ndarray:
+    """The TFLite graph's pre-softmax logits ``(classes,)``, dequantized, for a [-1, 1] image.
+
+    The graph ends in SOFTMAX with a uint8 output quantized in steps of 1/256, so most
+    probabilities read 0; the softmax's input (the quantized logits) is the fair comparison.
+    """
+    interpreter = _invoked(path, image)
 
     flatbuffer = tflite.Model.GetRootAs(path.read_bytes(), 0)
     graph = flatbuffer.Subgraphs(0)
@@ -263,3 +277,178 @@ def test_dequantize_per_tensor_and_per_channel():
     np.testing.assert_allclose(per_tensor, (values.astype(np.float64) - zero_point[0]) * scale[0],
                                rtol=1e-6)
     assert per_channel.dtype == per_tensor.dtype == np.float32
+
+
+# ---- DeepLabV3+ (ADE20K) files, and every file against its graph's own activations ----
+
+
+@pytest.mark.parametrize("filename", [ADE_UINT8, ADE_INT8])
+def test_deeplab_files_are_read_with_their_atrous_layout(assets_dir, filename):
+    convs = pretrained.load_tflite_weights(assets_dir / filename)
+    by_name = {c.name: c for c in convs}
+    assert len(convs) == 1 + 2 + 16 * 3  # stem + 17 blocks; no 1280 conv, the head is not read
+    assert convs[-1].name == "backbone/block_16/project" and convs[-1].kernel.shape == (1, 1, 960, 320)
+    assert (by_name["backbone/block_13/depthwise"].stride, by_name["backbone/block_13/depthwise"].dilation) == (1, 1)
+    for i in (14, 15, 16):
+        assert (by_name[f"backbone/block_{i}/depthwise"].stride, by_name[f"backbone/block_{i}/depthwise"].dilation) == (1, 2)
+    for conv in convs:
+        assert conv.activation == ("none" if conv.name.endswith("project") else "relu6"), conv.name
+
+    names = [c.name for c in pretrained.freespace_layers(assets_dir / filename)]
+    assert names[-4:] == ["backbone/block_12/project", "head_block_0/expand", "head_block_0/depthwise",
+                          "head_block_0/project"]
+    assert [c.name for c in pretrained.freespace_layers(assets_dir / QUANT)][-1] == "backbone/block_12/project"
+
+
+def test_load_into_takes_the_deeplab_backbone_and_head_block_0(assets_dir, freespace_variables):
+    before = {k: np.array(v) for k, v in traverse_util.flatten_dict(freespace_variables).items()}
+    after = traverse_util.flatten_dict(pretrained.load_into(freespace_variables, assets_dir / ADE_INT8))
+    changed = {k for k in before if not np.array_equal(np.asarray(after[k]), before[k])}
+    assert changed == {k for k in before if k[1] in ("backbone", "head_block_0")}
+    assert after[("params", "head_block_0", "project", "conv", "kernel")].shape == (1, 1, 576, 160)
+
+
+def test_deeplab_blocks_that_compute_otherwise_are_refused(assets_dir):
+    path = assets_dir / ADE_UINT8
+    with pytest.raises(FsjaxError, match=rf"{ADE_UINT8}: backbone/block_13/depthwise .*stride 1.*"
+                                         rf"a 14-block backbone needs .*stride 2"):
+        pretrained.backbone_variables(path, num_blocks=14)
+    with pytest.raises(FsjaxError, match=rf"{ADE_UINT8}: .*the classifier needs"):
+        pretrained.classifier_variables(path)
+
+
+def _depthwise_dilation_offsets(data: bytes, operator: int) -> list[int]:
+    """Byte offsets of a DEPTHWISE_CONV_2D's dilation_w/h_factor fields in a TFLite flatbuffer."""
+    graph = tflite.Model.GetRootAs(data, 0).Subgraphs(0)
+    table = graph.Operators(operator).BuiltinOptions()
+    options = tflite.DepthwiseConv2DOptions()
+    options.Init(table.Bytes, table.Pos)
+    assert options.DilationWFactor() == options.DilationHFactor() == 2
+    return [options._tab.Pos + options._tab.Offset(slot) for slot in (14, 16)]  # vtable slots 5, 6
+
+
+def test_a_file_of_neither_layout_raises_naming_the_file_and_layer(assets_dir, tmp_path):
+    data = bytearray((assets_dir / ADE_UINT8).read_bytes())
+    (conv,) = [c for c in pretrained.load_tflite_weights(assets_dir / ADE_UINT8)
+               if c.name == "backbone/block_14/depthwise"]
+    for offset in _depthwise_dilation_offsets(bytes(data), conv.operator):
+        struct.pack_into("<i", data, offset, 3)
+    path = tmp_path / "dilation3.tflite"
+    path.write_bytes(bytes(data))
+    message = _one_line_error_naming(path)
+    assert "backbone/block_14/depthwise" in message and "dilation 3x3" in message
+    assert "not a known MobileNetV2 layout" in message
+
+
+class _GraphActivations:
+    """A TFLite graph's own tensors after one run: dequantized values, steps, ranges, ops."""
+
+    def __init__(self, path: Path, image: np.ndarray):
+        self.interpreter = _invoked(path, image)
+        self.details = {d["index"]: d for d in self.interpreter.get_tensor_details()}
+        flatbuffer = tflite.Model.GetRootAs(path.read_bytes(), 0)
+        self.graph = flatbuffer.Subgraphs(0)
+        self.adds = {}  # {input tensors} -> output tensor of each ADD
+        for k in range(self.graph.OperatorsLength()):
+            op = self.graph.Operators(k)
+            code = flatbuffer.OperatorCodes(op.OpcodeIndex())
+            if max(code.BuiltinCode(), code.DeprecatedBuiltinCode()) == tflite.BuiltinOperator.ADD:
+                self.adds[frozenset(int(t) for t in op.InputsAsNumpy())] = int(op.Outputs(0))
+
+    def io(self, operator: int) -> tuple[int, int]:
+        op = self.graph.Operators(operator)
+        return int(op.Inputs(0)), int(op.Outputs(0))
+
+    def value(self, tensor: int) -> np.ndarray:
+        scale, zero_point = self.details[tensor]["quantization"]
+        return ((self.interpreter.get_tensor(tensor).astype(np.float64) - zero_point) * scale
+                ).astype(np.float32)
+
+    def step_and_range(self, tensor: int) -> tuple[float, float, float]:
+        scale, zero_point = self.details[tensor]["quantization"]
+        info = np.iinfo(self.details[tensor]["dtype"])
+        return scale, (info.min - zero_point) * scale, (info.max - zero_point) * scale
+
+
+class _Stop(Exception):
+    """Raised at the first FreespaceNet module past the parts a file initialises."""
+
+
+@functools.lru_cache(maxsize=None)
+def _teacher_forced(size: int, parts: tuple[str, ...]):
+    """Jitted ``(variables, inputs) -> outputs`` of FreespaceNet's ``parts``, each ConvBN and
+    InvertedResidual named in ``inputs`` fed that input instead of its predecessor's output
+    (the graph's own), so each layer is checked alone. XLA's kernels: the fast ones are proven
+    equal to them in test_ops."""
+    net = model.FreespaceNet(ModelConfig(size=size), kernels="xla")
+
+    def forward(variables, inputs):
+        outputs = {}
+
+        def interceptor(next_fun, args, kwargs, context):
+            where = context.module.scope.path
+            if context.method_name != "__call__" or not where:
+                return next_fun(*args, **kwargs)
+            if where[0] not in parts:
+                raise _Stop
+            name = "/".join(where)
+            if name in inputs and isinstance(context.module, (model.ConvBN, model.InvertedResidual)):
+                outputs[name] = next_fun(inputs[name], *args[1:], **kwargs)
+                return outputs[name]
+            return next_fun(*args, **kwargs)
+
+        try:
+            with nn.intercept_methods(interceptor):
+                net.apply(variables, inputs["backbone/stem"], None)
+        except _Stop:
+            pass
+        return outputs
+
+    return jax.jit(forward)
+
+
+def _activation_errors(assets: Path, variables, filename: str, size: int) -> dict:
+    """``{fsjax layer or block: (max abs error, tolerance)}`` of a file's layers in FreespaceNet.
+
+    Tolerances, from the graph's scales: an integer conv's accumulator is exact on the same
+    dequantized inputs and weights; requantizing it (a fixed-point multiply, then a rounding
+    shift) rounds twice, by under one output step in all. A block with a residual adds to
+    that the ADD's own requantization (one step of its output). fsjax's float outputs are
+    clipped to the output tensor's range first, where the integer graph saturates.
+    """
+    path = assets / filename
+    graph = _GraphActivations(path, _cat_image(assets, size))
+    layers = pretrained.freespace_layers(path)
+    inputs, expected = {}, {}
+    for conv in layers:
+        source, output = graph.io(conv.operator)
+        inputs[conv.name] = graph.value(source)
+        expected[conv.name] = output, graph.step_and_range(output)[0]
+    blocks = {}
+    for conv in layers:  # a block's input is its first conv's, its output its project's
+        block = conv.name.rsplit("/", 1)[0]
+        if "block_" in block:
+            blocks.setdefault(block, [graph.io(conv.operator)[0], None])[1] = graph.io(conv.operator)[1]
+    for block, (source, project) in blocks.items():
+        inputs[block] = graph.value(source)
+        add = graph.adds.get(frozenset((source, project)))
+        expected[block] = ((add, graph.step_and_range(project)[0] + graph.step_and_range(add)[0])
+                           if add is not None else (project, graph.step_and_range(project)[0]))
+    parts = tuple(sorted({name.split("/")[0] for name in inputs}))
+    outputs = _teacher_forced(size, parts)(pretrained.load_into(variables, path), inputs)
+    assert set(outputs) == set(expected)  # every layer taken from the file was run and checked
+    errors = {}
+    for name, (tensor, tolerance) in expected.items():
+        _, low, high = graph.step_and_range(tensor)
+        error = np.max(np.abs(np.clip(np.asarray(outputs[name]), low, high) - graph.value(tensor)))
+        errors[name] = float(error), float(tolerance)
+    return errors
+
+
+@pytest.mark.parametrize("filename, size", [(QUANT, 224), (PTQ, 224), (ADE_UINT8, 512), (ADE_INT8, 512)])
+def test_imported_layers_match_the_graphs_own_activations(assets_dir, freespace_variables, filename, size):
+    errors = _activation_errors(assets_dir, freespace_variables, filename, size)
+    over = sorted(((e / t, n, e, t) for n, (e, t) in errors.items() if e > t), reverse=True)
+    assert not over, (f"{filename}: {len(over)} of {len(errors)} layers off the graph's activations "
+                      f"by more than their quantization allows: "
+                      + ", ".join(f"{n} {e:.4f} > {t:.4f}" for _, n, e, t in over[:4]))
