@@ -455,11 +455,11 @@ def _take(convs: list[FoldedConv], layers: list[_Layer], path: Path, what: str) 
     for layer in layers:
         conv = by_name[layer.name]
         if not _computes(conv, layer):
-            raise FsjaxError(
-                f"{path}: {layer.name} is "
-                f"{_describe(conv.kernel.shape, conv.depthwise, conv.stride, conv.dilation, conv.activation)}"
-                f" in the file; {what} needs "
-                f"{_describe(_flax_shape(layer), layer.depthwise, layer.stride, layer.dilation, layer.activation)}")
+            found = _describe(conv.kernel.shape, conv.depthwise, conv.stride, conv.dilation,
+                              conv.activation)
+            needed = _describe(_flax_shape(layer), layer.depthwise, layer.stride, layer.dilation,
+                               layer.activation)
+            raise FsjaxError(f"{path}: {layer.name} is {found} in the file; {what} needs {needed}")
     return [by_name[layer.name] for layer in layers]
 
 

@@ -6,7 +6,6 @@ layer FreespaceNet takes from a file (ImageNet or DeepLab) computes what the gra
 intermediate activations say, to within the graph's quantization.
 """
 
-import dataclasses
 import functools
 import struct
 from pathlib import Path
@@ -285,19 +284,20 @@ def test_dequantize_per_tensor_and_per_channel():
 @pytest.mark.parametrize("filename", [ADE_UINT8, ADE_INT8])
 def test_deeplab_files_are_read_with_their_atrous_layout(assets_dir, filename):
     convs = pretrained.load_tflite_weights(assets_dir / filename)
-    by_name = {c.name: c for c in convs}
+    stride_dilation = {c.name: (c.stride, c.dilation) for c in convs}
     assert len(convs) == 1 + 2 + 16 * 3  # stem + 17 blocks; no 1280 conv, the head is not read
     assert convs[-1].name == "backbone/block_16/project" and convs[-1].kernel.shape == (1, 1, 960, 320)
-    assert (by_name["backbone/block_13/depthwise"].stride, by_name["backbone/block_13/depthwise"].dilation) == (1, 1)
+    assert stride_dilation["backbone/block_13/depthwise"] == (1, 1)  # ImageNet's has stride 2
     for i in (14, 15, 16):
-        assert (by_name[f"backbone/block_{i}/depthwise"].stride, by_name[f"backbone/block_{i}/depthwise"].dilation) == (1, 2)
+        assert stride_dilation[f"backbone/block_{i}/depthwise"] == (1, 2)
     for conv in convs:
         assert conv.activation == ("none" if conv.name.endswith("project") else "relu6"), conv.name
 
     names = [c.name for c in pretrained.freespace_layers(assets_dir / filename)]
     assert names[-4:] == ["backbone/block_12/project", "head_block_0/expand", "head_block_0/depthwise",
                           "head_block_0/project"]
-    assert [c.name for c in pretrained.freespace_layers(assets_dir / QUANT)][-1] == "backbone/block_12/project"
+    imagenet = pretrained.freespace_layers(assets_dir / QUANT)
+    assert imagenet[-1].name == "backbone/block_12/project"
 
 
 def test_load_into_takes_the_deeplab_backbone_and_head_block_0(assets_dir, freespace_variables):
