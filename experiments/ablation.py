@@ -30,13 +30,14 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # the experiments package, also when loaded by path
 from experiments import common  # noqa: E402
+from fsjax.argtypes import non_negative_int  # noqa: E402
 
 NAME = "ablation"
 VARIANTS = (("full", True, True), ("no aux", False, True), ("no pyramid", True, False),
             ("neither", False, False))  # (name, aux, pyramid)
-QUICK = dict(size=32, epochs=1, samples_per_epoch=2, batch_size=2, seeds="0", train_frames=4,
+QUICK = dict(size=32, epochs=1, samples_per_epoch=2, batch_size=2, seeds=(0,), train_frames=4,
              val_frames=2, synthetic_n=2, repeats=2)
-FULL = dict(size=224, epochs=4, samples_per_epoch=368, batch_size=8, seeds="0,1",
+FULL = dict(size=224, epochs=4, samples_per_epoch=368, batch_size=8, seeds=(0, 1),
             train_frames=0, val_frames=0, synthetic_n=32, repeats=10)
 METRICS = (("camvid", "miou"), ("camvid", "iou_free"), ("synthetic", "miou"),
            ("synthetic", "iou_free"))
@@ -243,9 +244,10 @@ def parse_args(argv):
     parser.add_argument("--epochs", type=int, help="epochs per run (full: 4)")
     parser.add_argument("--samples-per-epoch", type=int, help="samples per epoch (full: 368)")
     parser.add_argument("--batch-size", type=int, help="batch (full: 8)")
-    parser.add_argument("--seeds", help="comma-separated seeds (full: 0,1)")
-    parser.add_argument("--variants", help="comma-separated subset of: "
-                        + ", ".join(v[0] for v in VARIANTS) + " (default all)")
+    parser.add_argument("--seeds", nargs="+", type=non_negative_int, help="seeds (full: 0 1)")
+    parser.add_argument("--variants", nargs="+", choices=[v[0] for v in VARIANTS],
+                        metavar="VARIANT", help="a subset of: "
+                        + " ".join(v[0] for v in VARIANTS) + " (default all)")
     parser.add_argument("--train-frames", type=int, help="use the first N train frames (0: all)")
     parser.add_argument("--val-frames", type=int, help="use the first N val frames (0: all)")
     parser.add_argument("--repeats", type=int, help="latency runs (full: 10)")
@@ -256,13 +258,8 @@ def parse_args(argv):
     mode = QUICK if args.quick else FULL
     settings = {key: value if getattr(args, key, None) is None else getattr(args, key)
                 for key, value in mode.items()}
-    settings["seeds"] = tuple(int(s) for s in str(settings["seeds"]).split(",") if s != "")
-    wanted = [v.strip() for v in args.variants.split(",")] if args.variants else None
-    variants = tuple(v for v in VARIANTS if wanted is None or v[0] in wanted)
-    if wanted and len(variants) != len(wanted):
-        parser.error(f"--variants: choose from {', '.join(v[0] for v in VARIANTS)}")
-    if not settings["seeds"]:
-        parser.error("--seeds: give at least one seed")
+    settings["seeds"] = tuple(settings["seeds"])
+    variants = tuple(v for v in VARIANTS if args.variants is None or v[0] in args.variants)
     synthetic = args.synthetic or (f"synthetic:?seed=0&n={settings['synthetic_n']}"
                                    f"&width=480&height=360")
     pretrained = None if args.no_pretrained else args.pretrained

@@ -29,13 +29,14 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # the experiments package, also when loaded by path
 from experiments import common  # noqa: E402
+from fsjax.argtypes import add_old_spelling, integer_at_least, positive_int  # noqa: E402
+from fsjax.border import METHODS  # noqa: E402
 
 RESULTS = HERE / "RESULTS.md"
 FIGURE = HERE / "figures" / "border_methods.png"
 BEGIN, END = "<!-- border_methods:begin -->", "<!-- border_methods:end -->"
 QUICK = dict(scenes=4, width=160, height=120, points=(16, 32))
 FULL = dict(scenes=100, width=480, height=360, points=(16, 32, 64, 128))
-METHODS = ("vertical", "polar", "contour")
 EXPLAIN_SCENES, EXPLAIN_POINTS = 16, 64  # the --results run's breakdown of the large errors
 
 
@@ -248,20 +249,23 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="scene seed (test split of it)")
     parser.add_argument("--width", type=int, help="frame width (full: 480)")
     parser.add_argument("--height", type=int, help="frame height (full: 360)")
-    parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods")
-    parser.add_argument("--points", help="comma-separated point budgets (full: 16,32,64,128)")
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
+                        metavar="METHOD", help=f"border methods (default {' '.join(METHODS)})")
+    parser.add_argument("--points", nargs="+", type=integer_at_least(2), metavar="N",
+                        help="point budgets (full: 16 32 64 128)")
     parser.add_argument("--checkpoint", help="also score this trained model's masks")
-    parser.add_argument("--batch", type=int, default=8, help="frames rendered at once")
+    add_old_spelling(parser, "--batch", parser.add_argument(
+        "--batch-size", type=positive_int, default=8, help="frames rendered at once"))
     parser.add_argument("--results", action="store_true",
                         help=f"write the table into {RESULTS.name} and the plot into figures/")
     args = parser.parse_args(argv)
     mode = QUICK if args.quick else FULL
     scenes = args.scenes or mode["scenes"]
     width, height = args.width or mode["width"], args.height or mode["height"]
-    points = tuple(int(p) for p in args.points.split(",")) if args.points else mode["points"]
-    methods = tuple(m for m in args.methods.split(",") if m)
+    points = tuple(args.points) if args.points else mode["points"]
+    methods = tuple(args.methods)
     started = time.perf_counter()
-    rows = run(scenes, args.seed, width, height, methods, points, args.checkpoint, args.batch)
+    rows = run(scenes, args.seed, width, height, methods, points, args.checkpoint, args.batch_size)
     seconds = time.perf_counter() - started
     print(table(rows))
     if args.results:
@@ -272,7 +276,7 @@ def main(argv=None) -> int:
                     f"visible true boundary, masks: true"
                     + (f" and model `{args.checkpoint}`" if args.checkpoint else ""))
         why = explanation(explain(min(scenes, EXPLAIN_SCENES), args.seed, width, height, methods,
-                                  EXPLAIN_POINTS, batch=args.batch), min(scenes, EXPLAIN_SCENES),
+                                  EXPLAIN_POINTS, batch=args.batch_size), min(scenes, EXPLAIN_SCENES),
                           EXPLAIN_POINTS)
         write_results(section(rows, command.strip(), settings, seconds, why))
         plot(rows, FIGURE)

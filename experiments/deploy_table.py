@@ -24,6 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # fsjax from the checkout
 
 from fsjax import bench, checkpoint, evaluate, runtime  # noqa: E402
+from fsjax.argtypes import add_old_spelling, positive_int  # noqa: E402
 from fsjax.data.spec import load_dataset  # noqa: E402
 from fsjax.model import FreespaceNet  # noqa: E402
 
@@ -37,7 +38,7 @@ def accuracy(args, config, variables, meta, frames, labels) -> dict:
     for pair in PAIRS:
         predictor = runtime.build_predictor(*pair, config, variables, Path(args.checkpoint),
                                             int(meta.get("step", 0)), args.calibration_spec,
-                                            Path(args.export_cache), args.threads)
+                                            Path(args.export_cache), args.runtime_threads)
         results[pair] = evaluate.evaluate(net, variables, frames, labels, batch_size=args.batch_size,
                                           confusion_fn=evaluate.make_confusion_fn(net, predictor.apply))
         print(f"accuracy {pair}: miou {results[pair]['miou']:.4f}", file=sys.stderr, flush=True)
@@ -51,12 +52,12 @@ def latency(args, config, variables) -> dict:
     for size in args.sizes:
         sized = dataclasses.replace(config, size=size, dtype="float32")
         for row in bench.bench_deploy_case(sized, variables, ("float32", "bfloat16"), bench.DEPLOY, (),
-                                           args.repeats, folder, args.threads):
+                                           args.repeats, folder, args.runtime_threads):
             if "median_ms" in row:
                 out[(row["runtime"], row["dtype"], size)] = row["median_ms"]
         print(f"latency {size}: done", file=sys.stderr, flush=True)
     for row in bench.bench_pipelines(dataclasses.replace(config, dtype="float32"), variables,
-                                     ("float32", "bfloat16"), bench.DEPLOY, args.repeats, folder, args.threads):
+                                     ("float32", "bfloat16"), bench.DEPLOY, args.repeats, folder, args.runtime_threads):
         if "per_s" in row:
             out[(row["runtime"], row["dtype"], "fps")] = row["per_s"]
     return out
@@ -72,7 +73,9 @@ def main(argv=None) -> int:
     parser.add_argument("--sizes", type=int, nargs="+", default=[224, 512])
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--threads", type=int, default=None, help="runtime threads (default all cores)")
+    add_old_spelling(parser, "--threads", parser.add_argument(
+        "--runtime-threads", type=positive_int, default=None, metavar="N",
+        help="threads of the ONNX runtime (default: all cores)"))
     parser.add_argument("--no-latency", action="store_true")
     parser.add_argument("--no-accuracy", action="store_true", help="latency and fps only")
     parser.add_argument("--json", action="store_true")

@@ -20,6 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
+from fsjax.argtypes import add_old_spelling, positive_int  # noqa: E402
 
 METRICS = ("iou_free", "miou", "false_free")
 
@@ -35,7 +36,9 @@ def parse_args(argv):
     parser.add_argument("--methods", nargs="+", default=list(CALIBRATION_METHODS),
                         choices=CALIBRATION_METHODS)
     parser.add_argument("--frames", type=int, nargs="+", default=[32], help="calibration frame counts")
-    parser.add_argument("--threads", type=int, default=None, help="runtime threads (default all cores)")
+    add_old_spelling(parser, "--threads", parser.add_argument(
+        "--runtime-threads", type=positive_int, default=None, metavar="N",
+        help="threads of the ONNX runtime (default: all cores)"))
     parser.add_argument("--results", action="store_true", help="write the table into RESULTS.md")
     return parser.parse_args(argv)
 
@@ -61,7 +64,7 @@ def main(argv=None) -> int:
 
     def score(path: Path) -> dict:
         predictor = runtime.onnx_predictor(path, config, "onnxruntime", "int8" if "int8" in path.name
-                                           else "float32", args.threads)
+                                           else "float32", args.runtime_threads)
         return evaluate.evaluate(net, variables, scored.frames, scored.labels,
                                  confusion_fn=evaluate.make_confusion_fn(net, predictor.apply))
 

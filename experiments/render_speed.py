@@ -5,7 +5,7 @@ change), each in its own process, alternated in blocks so both see the same mach
     python experiments/render_speed.py --before /tmp/fsjax-before --rounds 4
     python experiments/render_speed.py --before /tmp/fsjax-before --photos ../shared/data/camvid/train
 
-Each process renders ``--batch`` frames per call (as the ``synthetic:`` dataset does: no
+Each process renders ``--batch-size`` frames per call (as the ``synthetic:`` dataset does: no
 boundary), first once to compile (reported apart), then ``--rounds / 2`` timed calls per block.
 Prints a table (frames/s, compile seconds) and the after/before speed ratio; ``--json`` for
 the raw figures. ``--photos DIR`` adds a third row: this checkout with its scenes dressed in
@@ -54,12 +54,14 @@ def _run(checkout: Path, width: int, height: int, batch: int, rounds: int, first
 
 
 def main() -> None:
+    from fsjax.argtypes import add_old_spelling, positive_int
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--before", required=True, help="a checkout of the renderer to compare")
     parser.add_argument("--rounds", type=int, default=4, help="timed batches per renderer")
     parser.add_argument("--width", type=int, default=480)
     parser.add_argument("--height", type=int, default=360)
-    parser.add_argument("--batch", type=int, default=8)
+    add_old_spelling(parser, "--batch", parser.add_argument("--batch-size", type=positive_int, default=8))
     parser.add_argument("--photos", help="also time this checkout with synthetic:?photos=DIR")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
@@ -77,22 +79,22 @@ def main() -> None:
     per_block = max(1, args.rounds // 2)
     for block in range(2):
         for name, (checkout, photos) in sides.items():
-            got = _run(checkout, args.width, args.height, args.batch, per_block,
-                       first=block * per_block * args.batch, photos=photos)
+            got = _run(checkout, args.width, args.height, args.batch_size, per_block,
+                       first=block * per_block * args.batch_size, photos=photos)
             results[name]["compile_s"].append(got["compile_s"])
             results[name]["times"].append(got["times"])
     summary = {}
     for name, r in results.items():
         times = np.concatenate(r["times"])
-        summary[name] = {"frames_per_s": args.batch / float(np.median(times)),
+        summary[name] = {"frames_per_s": args.batch_size / float(np.median(times)),
                          "seconds_per_batch": [round(float(t), 2) for t in times],
                          "compile_s": [round(float(t), 1) for t in r["compile_s"]]}
     ratio = summary["after"]["frames_per_s"] / summary["before"]["frames_per_s"]
     if args.json:
-        print(json.dumps({"width": args.width, "height": args.height, "batch": args.batch,
+        print(json.dumps({"width": args.width, "height": args.height, "batch": args.batch_size,
                           **summary, "after_over_before": ratio}, indent=1))
         return
-    print(f"{args.width}x{args.height}, batch {args.batch}, no boundary")
+    print(f"{args.width}x{args.height}, batch {args.batch_size}, no boundary")
     print("| renderer | frames/s | seconds per batch | compile s (per process) |")
     print("|---|---:|---|---|")
     for name, s in summary.items():

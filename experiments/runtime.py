@@ -25,9 +25,10 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # the experiments package, also when loaded by path
 from experiments import common  # noqa: E402
+from fsjax.argtypes import model_size  # noqa: E402
+from fsjax.config import DTYPES  # noqa: E402
 
 NAME = "runtime"
-DTYPES = ("float32", "bfloat16")
 QUICK = dict(sizes=(32, 64), repeats=2, warmup=1)
 FULL = dict(sizes=(224, 512, 768), repeats=10, warmup=3)
 # The paper's figures, ms per 224 x 224 frame (docs/DESIGN.md, "Runtime"): (platform, FP32, FP16).
@@ -129,8 +130,9 @@ def section(rows, here, settings, argv, seconds) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="CI smoke run: sizes 32 and 64, 2 runs")
-    parser.add_argument("--sizes", help="comma-separated sizes (full: 224,512,768)")
-    parser.add_argument("--dtypes", default=",".join(DTYPES), help="float32,bfloat16")
+    parser.add_argument("--sizes", nargs="+", type=model_size, help="sizes (full: 224 512 768)")
+    parser.add_argument("--dtypes", nargs="+", choices=DTYPES, default=list(DTYPES),
+                        help=f"compute dtypes (default {' '.join(DTYPES)})")
     parser.add_argument("--repeats", type=int, help="timed runs per figure (full: 10)")
     parser.add_argument("--warmup", type=int, help="untimed runs incl. the compile call (full: 3)")
     parser.add_argument("--results", nargs="?", const=common.RESULTS, type=Path,
@@ -138,12 +140,12 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
     mode = QUICK if args.quick else FULL
-    sizes = tuple(int(s) for s in args.sizes.split(",")) if args.sizes else mode["sizes"]
-    dtypes = tuple(d for d in args.dtypes.split(",") if d)
+    sizes = tuple(args.sizes) if args.sizes else mode["sizes"]
+    dtypes = tuple(args.dtypes)
     settings = {"sizes": sizes, "repeats": args.repeats or mode["repeats"],
                 "warmup": args.warmup or mode["warmup"]}
-    if set(dtypes) - set(DTYPES) or settings["repeats"] < 1:
-        parser.error(f"--dtypes: choose from {', '.join(DTYPES)}; --repeats at least 1")
+    if settings["repeats"] < 1:
+        parser.error("--repeats: at least 1")
     from fsjax.errors import FsjaxError
 
     started = time.perf_counter()

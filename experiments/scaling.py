@@ -5,7 +5,7 @@ Each device count runs in its own subprocess. On CPU the devices are XLA host de
 the mechanism and its overhead, not a speed-up. On a multi-GPU/TPU host pass ``--platform
 gpu`` (or ``tpu``): the mesh then takes the first N real devices.
 
-    python experiments/scaling.py --size 224 --batch 8 --devices 1 2 4
+    python experiments/scaling.py --size 224 --batch-size 8 --devices 1 2 4
 
 prints a markdown table (and, with ``--json``, one JSON object per line).
 """
@@ -62,7 +62,7 @@ def run_child(args, devices: int) -> dict:
                             f" --xla_force_host_platform_device_count={devices}").strip()
         env["JAX_PLATFORMS"] = "cpu"
     command = [sys.executable, __file__, "--child", str(devices), "--size", str(args.size),
-               "--batch", str(args.batch), "--steps", str(args.steps)] + (["--fsdp"] if args.fsdp else [])
+               "--batch-size", str(args.batch_size), "--steps", str(args.steps)] + (["--fsdp"] if args.fsdp else [])
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=args.timeout)
     if done.returncode != 0:
         raise SystemExit(f"scaling: {devices} devices failed:\n{done.stderr[-3000:]}")
@@ -70,9 +70,12 @@ def run_child(args, devices: int) -> dict:
 
 
 def main(argv=None) -> int:
+    from fsjax.argtypes import add_old_spelling, positive_int
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=224, help="input size (default 224)")
-    parser.add_argument("--batch", type=int, default=8, help="global batch (default 8)")
+    add_old_spelling(parser, "--batch", parser.add_argument(
+        "--batch-size", type=positive_int, default=8, help="global batch size (default 8)"))
     parser.add_argument("--steps", type=int, default=5, help="timed steps (default 5)")
     parser.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4])
     parser.add_argument("--platform", default="cpu", choices=("cpu", "gpu", "tpu"))
@@ -82,7 +85,7 @@ def main(argv=None) -> int:
     parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        print(json.dumps(measure(args.size, args.batch, args.steps, args.child, args.fsdp)))
+        print(json.dumps(measure(args.size, args.batch_size, args.steps, args.child, args.fsdp)))
         return 0
     rows = [run_child(args, n) for n in args.devices]
     base = rows[0]["images_per_s"]

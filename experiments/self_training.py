@@ -123,7 +123,7 @@ def main(argv=None) -> int:
                     np.concatenate([synthetic.labels, labels]), synthetic.names + real.names,
                     f"{args.synthetic} + pseudo-labelled {args.unlabelled} (train)")
     # `fsjax train` itself, on the mixed set registered as a dataset scheme
-    spec_lib.LOADERS[SCHEME] = lambda location, options, split: mixed
+    spec_lib.SCHEMES[SCHEME] = spec_lib.Scheme(lambda location, options, split: mixed, f"{SCHEME}:")
     argv = ["train", "--data", f"{SCHEME}:", "--init", str(args.init), "--out", str(args.out),
             "--epochs", str(args.epochs), "--samples-per-epoch", str(args.samples_per_epoch),
             "--batch-size", str(args.batch_size), "--seed", str(args.seed), "--eval-every", "0"]

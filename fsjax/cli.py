@@ -1,4 +1,4 @@
-"""The ``fsjax`` command: info (and, as they land: train, eval, infer, bench, demo, export).
+"""The ``fsjax`` command: info, train, eval, infer, bench, export, eval-nav, ros2, demo.
 
 Mistakes a user can make (bad file, bad flag value) print one line naming the file or field
 and exit with status 2; ``--debug`` shows the traceback instead.
@@ -12,7 +12,9 @@ import sys
 import time
 from pathlib import Path
 
-from fsjax.argtypes import model_size, non_negative_int, positive_float, positive_int
+from fsjax.argtypes import (add_old_spelling, integer_at_least, model_size, non_negative_int,
+                            positive_float, positive_int)
+from fsjax.config import DTYPES
 from fsjax.errors import FsjaxError
 from fsjax.runtime import add_runtime_arguments
 
@@ -136,9 +138,10 @@ def cmd_bench(args) -> int:
     peers, notes = ([], ["peers: off (--no-peers)"]) if args.no_peers else load_peers(threads, args.peers)
     out = sys.stderr if args.json else sys.stdout
     print("\n".join(bench.header_lines(threads, args.repeats) + notes), file=out)
-    result = bench.run_suite(sizes=args.size, batches=args.batch, dtypes=args.dtype, repeats=args.repeats,
+    result = bench.run_suite(sizes=args.size, batches=args.batch_size, dtypes=args.dtype,
+                             repeats=args.repeats,
                              train_size=None if args.no_train else args.train_size,
-                             train_batch=args.train_batch, pipeline=not args.no_pipeline, peers=peers,
+                             train_batch=args.train_batch_size, pipeline=not args.no_pipeline, peers=peers,
                              max_pixels=args.max_pixels, runtimes=() if args.no_runtimes else bench.DEPLOY,
                              on_result=lambda row: print(bench.format_row(row), file=out, flush=True))
     result["notes"] = notes
@@ -157,7 +160,7 @@ def cmd_export(args) -> int:
     config, variables = export.load_variables(Path(args.checkpoint))
     if args.dtype:
         config = dataclasses.replace(config, dtype=args.dtype)
-    summary = export.export(config, variables, args.format, Path(args.out), batch=args.batch,
+    summary = export.export(config, variables, args.format, Path(args.out), batch=args.batch_size,
                             relu6_as_relu=args.relu6_as_relu, precision=args.precision,
                             calibration=args.calibration)
     print(json.dumps(summary))
@@ -168,7 +171,7 @@ def cmd_eval_nav(args) -> int:
     """Navigation accuracy of the border methods on synthetic scenes with exact boundaries."""
     from fsjax import navmetrics
 
-    methods, points = navmetrics.parse_methods(args.methods), navmetrics.parse_points(args.points)
+    methods, points = args.methods, args.points
     sources = {"true": lambda frames: frames.free}
     if args.checkpoint:
         sources["model"] = navmetrics.model_mask_fn(args.checkpoint)
@@ -203,7 +206,7 @@ def _add_model_flags(parser: argparse.ArgumentParser, multiple_sizes: bool = Fal
         parser.add_argument("--size", type=model_size, default=224, help="input size in pixels (default 224)")
     parser.add_argument("--no-aux", action="store_true", help="drop the Sobel/Laplacian input branch")
     parser.add_argument("--no-pyramid", action="store_true", help="drop the atrous pyramid")
-    parser.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32",
+    parser.add_argument("--dtype", choices=DTYPES, default="float32",
                         help="compute dtype (default float32)")
     parser.add_argument("--relu6-as-relu", action="store_true",
                         help="write ReLU6 as relu(x) - relu(x - 6) (the paper's TensorRT rewrite)")
@@ -215,24 +218,59 @@ def _add_model_flags(parser: argparse.ArgumentParser, multiple_sizes: bool = Fal
                              "(default 0: all, the paper's network)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="fsjax", description="Real-time freespace segmentation (obstacles and drop-offs) in JAX.")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks for errors")
-    parser.add_argument("--kernels", choices=("auto", "fast", "xla"),
+def _add_global_flags(parser: argparse.ArgumentParser, after_command: bool) -> None:
+    """``--debug`` and ``--kernels``: before the command, and again after it (there, a flag not
+    given leaves the value given before the command)."""
+    unset = argparse.SUPPRESS if after_command else None
+    parser.add_argument("--debug", action="store_true", default=unset or False,
+                        help="show tracebacks for errors")
+    parser.add_argument("--kernels", choices=("auto", "fast", "xla"), default=unset,
                         help="convolution kernels: fsjax's CPU-tuned forms (fast), XLA's own (xla), "
                              "or by backend (auto, the default; sets $FSJAX_KERNELS)")
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    info = commands.add_parser("info", help="model configuration, parameter count and FLOPs")
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("fsjax")
+    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        from fsjax import __version__
+        return __version__
+
+
+def _dataset_help(what: str) -> str:
+    from fsjax.data import spec
+
+    return f"{what}: {spec.usage()}".replace("%", "%%")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from fsjax import border, frames, recipes
+    from fsjax.peers import PEER_NAMES
+
+    parser = argparse.ArgumentParser(
+        prog="fsjax", description="Real-time freespace segmentation (obstacles and drop-offs) in JAX.")
+    parser.add_argument("--version", action="version", version=f"fsjax {_version()}")
+    _add_global_flags(parser, after_command=False)
+    after_command = argparse.ArgumentParser(add_help=False)
+    _add_global_flags(after_command, after_command=True)
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+
+    def add_command(name: str, **kwargs) -> argparse.ArgumentParser:
+        """A command's parser; it also takes the global flags after the command's name."""
+        return subparsers.add_parser(name, parents=[after_command], **kwargs)
+
+    info = add_command("info", help="model configuration, parameter count and FLOPs")
     _add_model_flags(info, multiple_sizes=True)
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.set_defaults(run=cmd_info)
 
-    tr = commands.add_parser("train", help="train on a dataset (checkpoints, logs, validation)")
-    tr.add_argument("--data", required=True, help="dataset spec: folder:PATH, camvid:PATH[?free=3,4]")
+    tr = add_command("train", help="train on a dataset (checkpoints, logs, validation)")
+    tr.add_argument("--data", required=True, help=_dataset_help("dataset spec"))
     tr.add_argument("--out", required=True, help="output folder: checkpoints, metrics.jsonl, tensorboard/")
-    tr.add_argument("--val-data", help="validation dataset spec (default: --data)")
+    tr.add_argument("--val-data", help="validation dataset spec, as --data (default: --data)")
     tr.add_argument("--val-split", default="val", choices=("train", "val", "test"),
                     help="split of the validation spec (default val)")
     tr.add_argument("--epochs", type=positive_int, default=1000, help="epochs E of the poly schedule (paper 1000)")
@@ -264,24 +302,23 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--distributed", action="store_true",
                     help="start jax.distributed even without settings (TPU pods: JAX finds them itself)")
     _add_model_flags(tr)
-    from fsjax import recipes
     recipes.add_recipe_arguments(tr)
     tr.set_defaults(run=cmd_train)
 
-    ev = commands.add_parser("eval", help="metrics of a checkpoint on a dataset split")
+    ev = add_command("eval", help="metrics of a checkpoint on a dataset split")
     ev.add_argument("--checkpoint", required=True, help="a `fsjax train --out` folder")
-    ev.add_argument("--data", required=True, help="dataset spec")
+    ev.add_argument("--data", required=True, help=_dataset_help("dataset spec"))
     ev.add_argument("--split", default="val", choices=("train", "val", "test"), help="split (default val)")
     ev.add_argument("--batch-size", type=positive_int, default=8, help="frames per batch (default 8)")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     recipes.add_inference_arguments(ev)
     add_runtime_arguments(ev)
     ev.set_defaults(run=cmd_eval)
-    inf = commands.add_parser("infer", help="run a checkpoint on images, a video or a camera: "
+    inf = add_command("infer", help="run a checkpoint on images, a video or a camera: "
                               "overlays, bird's-eye plot, PCD, rosbag2, fps")
     inf.add_argument("--checkpoint", required=True, help="a `fsjax train --out` folder")
     inf.add_argument("--input", required=True,
-                     help="an image, a folder of images, a video file, or a camera index (0)")
+                     help=f"what to run on: {frames.describe_sources()}".replace("%", "%%"))
     inf.add_argument("--out", required=True,
                      help="output folder: overlays/ (or overlay.mp4), birdseye.png, pcd/, points_bag/, grid.*")
     inf.add_argument("--camera", metavar="CALIB.yaml",
@@ -292,7 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     inf.add_argument("--roll-deg", type=float, help="camera roll, deg (default 0)")
     inf.add_argument("--yaw-deg", type=float, help="camera yaw, positive left, deg (default 0)")
     inf.add_argument("--max-range-m", type=float, help="drop ground points farther than this (default 10)")
-    inf.add_argument("--border", choices=("polar", "vertical", "contour"), default="polar",
+    inf.add_argument("--border", choices=border.METHODS, default="polar",
                      help="border extraction method (default polar, the paper's choice)")
     inf.add_argument("--points", type=positive_int, default=64, help="border points per frame (default 64)")
     inf.add_argument("--pcd", action="store_true", help="write pcd/<frame>.pcd per frame")
@@ -309,55 +346,64 @@ def build_parser() -> argparse.ArgumentParser:
                      help="point intensity = blur factor x this (default 1)")
     add_runtime_arguments(inf)
     inf.set_defaults(run=cmd_infer)
-    be = commands.add_parser("bench", help="latency and throughput, with PyTorch / ONNX Runtime peers")
+    be = add_command("bench", help="latency and throughput, with PyTorch / ONNX Runtime peers")
     be.add_argument("--size", type=model_size, nargs="+", default=[224, 512, 768],
                     help="inference sizes (default 224 512 768)")
-    be.add_argument("--batch", type=positive_int, nargs="+", default=[1, 8], help="batch sizes (default 1 8)")
-    be.add_argument("--dtype", choices=("float32", "bfloat16"), nargs="+", default=["float32", "bfloat16"],
-                    help="compute dtypes (default both)")
+    add_old_spelling(be, "--batch", be.add_argument(
+        "--batch-size", type=positive_int, nargs="+", default=[1, 8],
+        help="inference batch sizes (default 1 8)"))
+    be.add_argument("--dtype", choices=DTYPES, nargs="+", default=list(DTYPES),
+                    help=f"compute dtypes (default {' '.join(DTYPES)})")
     be.add_argument("--repeats", type=positive_int, default=10, help="timed runs per figure (default 10)")
     be.add_argument("--train-size", type=model_size, default=224, help="size of the training figure (default 224)")
-    be.add_argument("--train-batch", type=positive_int, default=8, help="batch of the training figure (default 8)")
+    add_old_spelling(be, "--train-batch", be.add_argument(
+        "--train-batch-size", type=positive_int, default=8,
+        help="batch size of the training figure (default 8)"))
     be.add_argument("--no-train", action="store_true", help="skip training throughput")
     be.add_argument("--no-pipeline", action="store_true", help="skip the pipeline and border figures")
     be.add_argument("--no-peers", action="store_true", help="time fsjax only")
     be.add_argument("--no-runtimes", action="store_true",
                     help="skip fsjax on ONNX Runtime / OpenVINO (default: timed at batch 1 with JAX and the peers)")
-    be.add_argument("--peers", nargs="+", metavar="NAME",
-                    help="only these peers: torch-eager torch-compile torch-bf16-autocast onnxruntime")
+    be.add_argument("--peers", nargs="+", choices=PEER_NAMES, metavar="NAME",
+                    help=f"only these peers: {' '.join(PEER_NAMES)}")
     be.add_argument("--max-pixels", type=positive_int, help="skip inference cases with batch*size^2 above this")
     be.add_argument("--json", action="store_true", help="print one JSON object (progress on stderr)")
     be.set_defaults(run=cmd_bench)
 
-    ex = commands.add_parser("export", help="export a checkpoint as StableHLO or ONNX")
+    ex = add_command("export", help="export a checkpoint as StableHLO or ONNX")
     ex.add_argument("--checkpoint", required=True, help="a `fsjax train --out` folder")
     ex.add_argument("--format", required=True, choices=("stablehlo", "onnx"), help="artifact format")
     ex.add_argument("--out", required=True, help="output file (.stablehlo / .onnx)")
-    ex.add_argument("--batch", type=positive_int, default=1, help="batch size baked into the artifact (default 1)")
-    ex.add_argument("--dtype", choices=("float32", "bfloat16"), help="compute dtype (default: the checkpoint's)")
+    add_old_spelling(ex, "--batch", ex.add_argument(
+        "--batch-size", type=positive_int, default=1,
+        help="batch size baked into the artifact (default 1)"))
+    ex.add_argument("--dtype", choices=DTYPES, help="compute dtype (default: the checkpoint's)")
     ex.add_argument("--relu6-as-relu", action="store_true",
                     help="write ReLU6 as relu(x) - relu(x - 6) (the paper's TensorRT rewrite)")
     ex.add_argument("--precision", choices=("float32", "int8"), default="float32",
                     help="int8: calibrated QDQ graph (ONNX; needs --calibration)")
-    ex.add_argument("--calibration", metavar="SPEC", help="int8: dataset spec of calibration frames")
+    ex.add_argument("--calibration", metavar="SPEC",
+                    help=_dataset_help("int8: dataset spec of the calibration frames"))
     ex.set_defaults(run=cmd_export)
 
-    en = commands.add_parser("eval-nav", help="navigation accuracy of border methods on synthetic scenes")
+    en = add_command("eval-nav", help="navigation accuracy of border methods on synthetic scenes")
     en.add_argument("--checkpoint", help="also score this `fsjax train --out` model's masks")
     en.add_argument("--scenes", type=positive_int, default=50, help="synthetic test scenes (default 50)")
     en.add_argument("--seed", type=non_negative_int, default=0, help="scene seed: the test split of synthetic:?seed=S")
-    en.add_argument("--methods", default="vertical,polar,contour", help="comma-separated border methods")
-    en.add_argument("--points", default="16,32,64", help="comma-separated points per frame (default 16,32,64)")
+    en.add_argument("--methods", nargs="+", choices=border.METHODS, default=list(border.METHODS),
+                    metavar="METHOD", help=f"border methods (default {' '.join(border.METHODS)})")
+    en.add_argument("--points", nargs="+", type=integer_at_least(2), default=[16, 32, 64],
+                    metavar="N", help="points per frame, each at least 2 (default 16 32 64)")
     en.add_argument("--width", type=positive_int, default=480, help="frame width (default 480)")
     en.add_argument("--height", type=positive_int, default=360, help="frame height (default 360)")
     en.add_argument("--batch-size", type=positive_int, default=8, help="scenes rendered at once (default 8)")
     en.add_argument("--json", action="store_true", help="print one JSON object")
     en.set_defaults(run=cmd_eval_nav)
     from fsjax import ros
-    r2 = commands.add_parser("ros2", help="run as a live ROS 2 node: camera in, points/scan/grid out")
+    r2 = add_command("ros2", help="run as a live ROS 2 node: camera in, points/scan/grid out")
     ros.add_arguments(r2)
     r2.set_defaults(run=ros.run)
-    dm = commands.add_parser("demo", help="the whole system on synthetic scenes, no download")
+    dm = add_command("demo", help="the whole system on synthetic scenes, no download")
     dm.add_argument("--out", default="fsjax-demo", help="output folder (default fsjax-demo)")
     dm.add_argument("--quick", action="store_true", help="a smaller run, under 2 minutes on 2 CPU cores")
     dm.add_argument("--pretrained", metavar="TFLITE",

@@ -18,7 +18,7 @@ import dataclasses
 import struct
 import time
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 import cv2
 import numpy as np
@@ -167,8 +167,7 @@ def source_kind(source: str) -> str:
         return "image"  # decoding decides whether it really is one
     if source.strip().isdigit():
         return "camera"
-    raise FsjaxError(f"{source}: input not found (give an image, a folder of images, a video "
-                     f"file or a camera index)")
+    raise FsjaxError(f"{source}: input not found (give {describe_sources()})")
 
 
 def image_files(folder: str | Path) -> list[Path]:
@@ -280,20 +279,37 @@ def open_frames(source: str, max_side: int = DEFAULT_MAX_SIDE,
     if isinstance(max_side, bool) or not isinstance(max_side, int) or max_side < MIN_SIDE:
         raise FsjaxError(f"frames: 'max_side' must be an integer >= {MIN_SIDE}, got {max_side!r}")
     kind = source_kind(source)
-    if kind == "folder":
-        frames = _file_frames(image_files(source), max_side)
-    elif kind == "image":
-        frames = _file_frames([Path(source)], max_side)
-    elif kind == "video":
-        frames = video_frames(source, max_side)
-    elif kind == "synthetic":
-        frames = synthetic_frames(source)
-    else:
-        frames = camera_frames(int(source), max_side)
+    frames = SOURCES[kind].open(source, max_side)
     frames = same_size(frames)
     if max_frames is not None:
         frames = _limit(frames, max_frames)
     return kind, frames
+
+
+@dataclasses.dataclass(frozen=True)
+class Source:
+    """A kind of ``--input``: how a user names it, and how its frames are opened."""
+
+    description: str
+    open: Callable[[str, int], Iterator[Frame]]  # (source, max_side) -> frames
+
+
+SOURCES: dict[str, Source] = {
+    "image": Source(f"an image file ({', '.join(IMAGE_SUFFIXES)})",
+                    lambda source, max_side: _file_frames([Path(source)], max_side)),
+    "folder": Source("a folder of images (sorted by name)",
+                     lambda source, max_side: _file_frames(image_files(source), max_side)),
+    "video": Source(f"a video file ({', '.join(VIDEO_SUFFIXES)})", video_frames),
+    "camera": Source("a camera index (0, 1, ...)",
+                     lambda source, max_side: camera_frames(int(source), max_side)),
+    "synthetic": Source("a synthetic:?seed=S&n=N spec (its test scenes)",
+                        lambda source, max_side: synthetic_frames(source)),
+}
+
+
+def describe_sources() -> str:
+    """Every kind of ``--input``, as help texts and errors list them."""
+    return ", ".join(source.description for source in SOURCES.values())
 
 
 def _limit(frames: Iterator[Frame], count: int) -> Iterator[Frame]:

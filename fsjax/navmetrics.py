@@ -30,7 +30,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from fsjax import border, geometry
-from fsjax.errors import FsjaxError
 
 TOLERANCE_M = 0.05
 
@@ -231,27 +230,6 @@ def model_mask_fn(checkpoint_dir) -> Callable:
     config, variables, _ = checkpoint.load_for_inference(Path(checkpoint_dir))
     predict = evaluate.make_predict_fn(FreespaceNet(config))
     return lambda frames: predict(variables, frames.rgb)
-
-
-def parse_methods(text: str) -> list[str]:
-    """``--methods polar,vertical`` -> the listed border methods (FsjaxError on a bad list)."""
-    methods = [m for m in text.split(",") if m]
-    unknown = [m for m in methods if m not in border.METHODS]
-    if not methods or unknown:
-        raise FsjaxError(f"--methods: must be a comma-separated list of {', '.join(border.METHODS)}, "
-                         f"got {text!r}")
-    return methods
-
-
-def parse_points(text: str) -> list[int]:
-    """``--points 16,32,64`` -> point counts, each at least 2 (FsjaxError otherwise)."""
-    try:
-        points = [int(p) for p in text.split(",") if p]
-    except ValueError:
-        points = []
-    if not points or min(points) < 2:
-        raise FsjaxError(f"--points: must be comma-separated integers >= 2, got {text!r}")
-    return points
 
 
 def format_rows(rows: Sequence[dict]) -> list[str]:

@@ -265,7 +265,10 @@ def build_predictor(runtime: str, precision: str, config: ModelConfig, variables
 
 
 def add_runtime_arguments(parser) -> None:
-    """``--runtime``, ``--precision``, ``--calibration``, ``--export-cache``, ``--threads``."""
+    """``--runtime``, ``--precision``, ``--calibration``, ``--export-cache``, ``--runtime-threads``."""
+    from fsjax.argtypes import positive_int
+    from fsjax.data.spec import usage
+
     group = parser.add_argument_group("runtime (where the network runs)")
     group.add_argument("--runtime", default="jax", choices=RUNTIMES,
                        help="jax (XLA, default), onnxruntime or openvino (the ONNX export, "
@@ -274,11 +277,11 @@ def add_runtime_arguments(parser) -> None:
                        help="float32, bfloat16 (jax, openvino) or int8 (calibrated; openvino, "
                             "onnxruntime); default: the checkpoint's dtype on jax, else float32")
     group.add_argument("--calibration", metavar="SPEC", default=None,
-                       help="int8: dataset spec of the frames to calibrate on (e.g. camvid:DIR), "
-                            "used when the checkpoint has no int8 export cached yet")
+                       help="int8: dataset spec of the frames to calibrate on, used when the "
+                            f"checkpoint has no int8 export cached yet: {usage()}".replace("%", "%%"))
     group.add_argument("--export-cache", metavar="DIR", default=None,
                        help="folder of the cached ONNX exports (default: CHECKPOINT/export)")
-    group.add_argument("--runtime-threads", type=int, default=None, metavar="N",
+    group.add_argument("--runtime-threads", type=positive_int, default=None, metavar="N",
                        help="threads of the ONNX runtime (default: all cores)")
 
 

@@ -78,7 +78,7 @@ def test_targets_are_checked_against_the_issue_limits():
 
 
 def test_cli_bench_json(capsys):
-    code = cli.main(["bench", "--size", "32", "--batch", "2", "--dtype", "bfloat16", "--repeats", "2",
+    code = cli.main(["bench", "--size", "32", "--batch-size", "2", "--dtype", "bfloat16", "--repeats", "2",
                      "--no-train", "--no-pipeline", "--no-peers", "--json"])
     assert code == 0
     result = json.loads(capsys.readouterr().out)

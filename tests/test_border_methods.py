@@ -72,5 +72,7 @@ def test_cli_eval_nav_json_and_flag_errors(capsys):
     result = json.loads(capsys.readouterr().out)
     (row,) = result["rows"]
     assert row["masks"] == "true" and row["method"] == "vertical" and row["points_per_frame"] == 8
-    assert main(["eval-nav", "--methods", "radial"]) == 2
-    assert "--methods" in capsys.readouterr().err
+    for bad in (["--methods", "radial"], ["--points", "1"]):
+        with pytest.raises(SystemExit) as exit_:
+            main(["eval-nav", *bad])
+        assert exit_.value.code == 2 and bad[0] in capsys.readouterr().err

@@ -17,7 +17,7 @@ from fsjax.data.camvid import load_camvid
 from fsjax.data.dataset import FREE, IGNORE, OBSTACLE, Dataset
 from fsjax.data.files import MAX_PROBLEM_LINES
 from fsjax.data.folder import load_folder
-from fsjax.data.spec import LOADERS, load_dataset
+from fsjax.data.spec import SCHEMES, load_dataset
 from fsjax.errors import FsjaxError
 
 
@@ -322,7 +322,7 @@ def test_spec_errors(tmp_path):
         load_dataset("folder:")
     with pytest.raises(FsjaxError, match="split 'validation'"):
         load_dataset(f"folder:{tmp_path}", "validation")
-    assert set(LOADERS) == {"folder", "camvid", "nyu", "synthetic"}
+    assert set(SCHEMES) == {"folder", "camvid", "nyu", "synthetic"}
 
 
 # --------------------------------------------------------------------------- prepare

@@ -67,7 +67,7 @@ def test_cli_export_stablehlo_from_a_checkpoint(tmp_path, variables, inputs, cap
     write_checkpoint(tmp_path / "run", CONFIG, variables)
     out = tmp_path / "model.stablehlo"
     code = cli.main(["export", "--checkpoint", str(tmp_path / "run"), "--format", "stablehlo",
-                     "--out", str(out), "--batch", "2"])
+                     "--out", str(out), "--batch-size", "2"])
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["inputs"] == {"image": [2, 32, 32, 3], "aux": [2, 16, 16, 3]}

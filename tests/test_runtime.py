@@ -202,7 +202,7 @@ def test_int8_calibration_script_scores_each_method(checkpoint_dir, camvid_subse
     require_module("onnxruntime")
     script = load_experiment("int8_calibration")
     assert script.main(["--checkpoint", str(checkpoint_dir), "--data", f"camvid:{camvid_subset}",
-                        "--export-cache", str(tmp_path), "--frames", "2", "--threads", "1"]) == 0
+                        "--export-cache", str(tmp_path), "--frames", "2", "--runtime-threads", "1"]) == 0
     rows = [line.split("|") for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
     assert [r[1].strip() + " " + r[2].strip() for r in rows[1:]] == [
         "float32 —", "int8 minmax", "int8 percentile"]

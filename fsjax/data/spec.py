@@ -21,11 +21,12 @@
   only).
 
 Options follow a ``?`` as ``key=value`` pairs joined by ``&``. A new scheme is one entry in
-``LOADERS``: a function ``(location, options, split) -> Dataset``.
+``SCHEMES``: a function ``(location, options, split) -> Dataset`` and how its spec is written.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Callable, Mapping
 
@@ -144,14 +145,25 @@ def _photo_folder(folder: str | None) -> str | None:
     return resolved
 
 
-LOADERS: dict[str, Callable[[str, Mapping[str, str], str], Dataset]] = {
-    "folder": _folder,
-    "camvid": _camvid,
-    "nyu": _nyu,
-    "synthetic": _synthetic,
+@dataclasses.dataclass(frozen=True)
+class Scheme:
+    """A kind of dataset spec: how to load it, and how it is written (for help and errors)."""
+
+    load: Callable[[str, Mapping[str, str], str], Dataset]
+    usage: str
+
+
+SCHEMES: dict[str, Scheme] = {
+    "folder": Scheme(_folder, "folder:PATH[?holdout=P]"),
+    "camvid": Scheme(_camvid, "camvid:PATH[?free=3,4&holdout=P]"),
+    "nyu": Scheme(_nyu, "nyu:PATH[?floor_mat=1&min_floor=0.05&n=50&unlabelled=ignore]"),
+    "synthetic": Scheme(_synthetic, "synthetic[:?seed=S&n=N&width=W&height=H&blur=1&photos=DIR]"),
 }
-USAGE = ("folder:PATH[?holdout=P], camvid:PATH[?free=3,4&holdout=P], "
-         "nyu:PATH[?floor_mat=1&min_floor=0.05&n=50&unlabelled=ignore], synthetic[:?seed=S&n=N&width=W&height=H]")
+
+
+def usage() -> str:
+    """Every scheme's spec, as help texts and errors list them."""
+    return ", ".join(scheme.usage for scheme in SCHEMES.values())
 
 
 def load_dataset(spec: str, split: str = "train") -> Dataset:
@@ -169,9 +181,9 @@ def load_dataset(spec: str, split: str = "train") -> Dataset:
         raise FsjaxError(f"dataset split {split!r} is not one of {', '.join(SPLITS)}")
     scheme, _, rest = spec.partition(":")
     location, _, query = rest.partition("?")
-    if scheme not in LOADERS:
-        raise FsjaxError(f"dataset {spec!r}: unknown kind {scheme!r}; known: {USAGE}")
-    return LOADERS[scheme](location, _parse_options(spec, query), split)
+    if scheme not in SCHEMES:
+        raise FsjaxError(f"dataset {spec!r}: unknown kind {scheme!r}; known: {usage()}")
+    return SCHEMES[scheme].load(location, _parse_options(spec, query), split)
 
 
 def load_dataset_by_size(spec: str, split: str = "test") -> list[Dataset]:

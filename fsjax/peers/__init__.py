@@ -9,12 +9,18 @@ from __future__ import annotations
 
 import importlib
 
+# Each peer module and the names of the peers it gives (``--peers`` picks among these).
+PEERS = {"torch_freespace": ("torch-eager", "torch-compile", "torch-bf16-autocast"),
+         "onnx_runtime": ("onnxruntime",),
+         "openvino_peer": ("openvino-nchw",)}
+PEER_NAMES = tuple(name for names in PEERS.values() for name in names)
+
 
 def load_peers(threads: int, wanted=None) -> tuple[list, list[str]]:
     """(peers, notes): every available peer (only those named in ``wanted`` if given), using
     ``threads`` threads; why others are missing."""
     peers, notes = [], []
-    for module in ("torch_freespace", "onnx_runtime", "openvino_peer"):
+    for module in PEERS:
         try:
             peers += importlib.import_module(f"{__name__}.{module}").peers(threads)
         except ImportError as error:
