@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 
 METHODS = ("vertical", "polar", "contour")
@@ -66,9 +67,7 @@ def _check_map(free, ndim: int, where: str) -> jax.Array:
 
 
 def _check_count(n, where: str, minimum: int = 1) -> int:
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < minimum:
-        raise FsjaxError(f"{where}: field 'n' must be an integer >= {minimum}, got {n!r}")
-    return int(n)
+    return check_integer(n, f"{where}: field 'n'", minimum)
 
 
 def _check_max_range(max_range_px, where: str) -> float | None:

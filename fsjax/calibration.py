@@ -17,6 +17,7 @@ import numpy as np
 import yaml
 
 from fsjax.config import CameraConfig, check_camera_matrix, check_distortion, from_dict
+from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 from fsjax.geometry import check_ground_visible
 
@@ -57,10 +58,7 @@ def _intrinsics(path, data: dict) -> dict[str, Any]:
                              f"distortion_coefficients)")
     size = {}
     for field in ("image_width", "image_height"):
-        value = data[field]
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise FsjaxError(f"{path}: field '{field}' must be a positive integer, got {value!r}")
-        size[field] = value
+        size[field] = check_integer(data[field], f"{path}: field '{field}'")
     fx, fy, cx, cy = check_camera_matrix(_yaml_matrix(path, data, "camera_matrix", (3, 3)),
                                          "camera_matrix.data", prefix=f"{path}: ")
     model = data["distortion_model"]

@@ -36,14 +36,19 @@ def parse_integer(text: str, subject: str, minimum: int = 1) -> int:
     try:
         value = int(text)
     except (TypeError, ValueError):
-        raise _fail(subject, integer_rule(minimum), text) from None
-    return check_integer(value, subject, minimum)
+        value = None
+    if value is None or value < minimum:
+        raise _fail(subject, integer_rule(minimum), text)
+    return value
+
+
+def _positive(value: float) -> bool:
+    return value > 0 and math.isfinite(value)
 
 
 def check_positive(value, subject: str) -> float:
     """``value`` as a ``float`` when it is a finite number greater than 0 (not a bool)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-            or not (value > 0 and math.isfinite(value)):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not _positive(value):
         raise _fail(subject, "a positive number", value)
     return float(value)
 
@@ -53,5 +58,7 @@ def parse_positive(text: str, subject: str) -> float:
     try:
         value = float(text)
     except (TypeError, ValueError):
-        raise _fail(subject, "a positive number", text) from None
-    return check_positive(value, subject)
+        value = None
+    if value is None or not _positive(value):
+        raise _fail(subject, "a positive number", text)
+    return value

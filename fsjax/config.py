@@ -12,6 +12,7 @@ from typing import Any, Mapping, TypeVar
 
 import numpy as np
 
+from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 
 T = TypeVar("T")
@@ -89,7 +90,7 @@ class ModelConfig:
     blocks_per_stage: int = 0
 
     def __post_init__(self):
-        if self.size < 32 or self.size % 16:
+        if check_integer(self.size, "model config: field 'size'", 32) % 16:
             raise FsjaxError(f"model config: field 'size' must be a multiple of 16 and at least 32, "
                              f"got {self.size}")
         if self.dtype not in DTYPES:
@@ -97,9 +98,7 @@ class ModelConfig:
                              f"got {self.dtype!r}")
         if not 0 < self.width <= 4:
             raise FsjaxError(f"model config: field 'width' must be in (0, 4], got {self.width}")
-        if self.blocks_per_stage < 0:
-            raise FsjaxError(f"model config: field 'blocks_per_stage' must be 0 (all) or positive, "
-                             f"got {self.blocks_per_stage}")
+        check_integer(self.blocks_per_stage, "model config: field 'blocks_per_stage' (0: all)", 0)
 
     @property
     def is_full_size(self) -> bool:
@@ -262,9 +261,7 @@ class CameraConfig:
             return float(value)
 
         for name in ("width", "height"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                fail(name, "must be a positive integer (pixels)")
+            check_integer(getattr(self, name), f"camera config: field '{name}' (pixels)")
         for name in ("fx", "fy", "height_m", "max_range_m"):
             if number(name) <= 0:
                 fail(name, "must be positive")
@@ -394,12 +391,10 @@ class TrainConfig:
         if self.bn_init not in BN_INITS:
             raise FsjaxError(f"train config: field 'bn_init' must be one of {', '.join(BN_INITS)}, "
                              f"got {self.bn_init!r}")
-        for name in ("epochs", "samples_per_epoch", "batch_size", "keep"):
-            if getattr(self, name) < 1:
-                raise FsjaxError(f"train config: field '{name}' must be at least 1, got {getattr(self, name)}")
-        for name in ("checkpoint_every", "eval_every", "warmup_steps", "precise_bn"):
-            if getattr(self, name) < 0:
-                raise FsjaxError(f"train config: field '{name}' must be 0 or more, got {getattr(self, name)}")
+        for name, minimum in (("epochs", 1), ("samples_per_epoch", 1), ("batch_size", 1),
+                              ("keep", 1), ("seed", 0), ("checkpoint_every", 0),
+                              ("eval_every", 0), ("warmup_steps", 0), ("precise_bn", 0)):
+            check_integer(getattr(self, name), f"train config: field '{name}'", minimum)
         if not self.learning_rate > 0:
             raise FsjaxError(f"train config: field 'learning_rate' must be positive, got {self.learning_rate}")
         if self.loss not in LOSSES:

@@ -21,6 +21,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
+from fsjax.checks import parse_integer
 from fsjax.errors import FsjaxError
 
 DATA = "data"
@@ -35,10 +36,7 @@ def _env_int(name: str) -> int | None:
     text = os.environ.get(name)
     if text is None or text == "":
         return None
-    try:
-        return int(text)
-    except ValueError:
-        raise FsjaxError(f"environment variable {name} must be an integer, got {text!r}") from None
+    return parse_integer(text, f"environment variable {name}", minimum=0)
 
 
 def _in_managed_cluster() -> bool:

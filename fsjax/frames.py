@@ -23,6 +23,7 @@ from typing import Callable, Iterator
 import cv2
 import numpy as np
 
+from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
@@ -276,8 +277,7 @@ def open_frames(source: str, max_side: int = DEFAULT_MAX_SIDE,
     The source is opened here (so a missing camera or an unopenable video fails at once);
     frames are decoded lazily as the iterator is consumed.
     """
-    if isinstance(max_side, bool) or not isinstance(max_side, int) or max_side < MIN_SIDE:
-        raise FsjaxError(f"frames: 'max_side' must be an integer >= {MIN_SIDE}, got {max_side!r}")
+    check_integer(max_side, "frames: field 'max_side'", MIN_SIDE)
     kind = source_kind(source)
     frames = SOURCES[kind].open(source, max_side)
     frames = same_size(frames)

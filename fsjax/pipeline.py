@@ -30,6 +30,7 @@ import jax.numpy as jnp
 from fsjax import border as border_lib
 from fsjax import geometry, preprocess, tta as tta_lib
 from fsjax.config import DISTORTION_COEFFICIENTS, CameraConfig, ModelConfig
+from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 from fsjax.model import FreespaceNet, freespace_map
 from fsjax.pointcloud import intensity_from_blur
@@ -68,9 +69,7 @@ def _check_options(method: str, n_points: int, blur_scale: float) -> None:
         raise FsjaxError(f"pipeline: border method must be one of "
                          f"{', '.join(border_lib.METHODS)}, got {method!r}")
     minimum = 2 if method == "polar" else 1
-    if isinstance(n_points, bool) or not isinstance(n_points, int) or n_points < minimum:
-        raise FsjaxError(f"pipeline: number of border points must be an integer >= {minimum}, "
-                         f"got {n_points!r}")
+    check_integer(n_points, "pipeline: field 'n_points' (border points per frame)", minimum)
     if isinstance(blur_scale, bool) or not isinstance(blur_scale, (int, float)) \
             or not blur_scale >= 0:
         raise FsjaxError(f"pipeline: blur_scale must be a number >= 0, got {blur_scale!r}")

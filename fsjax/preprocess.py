@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fsjax.config import check_camera_matrix
+from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 
 DEFAULT_SIZE = 224
@@ -78,9 +79,7 @@ def crop_bottom_mask(masks: jax.Array, keep: float = DEFAULT_KEEP) -> jax.Array:
 
 
 def _check_size(size: int) -> int:
-    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
-        raise FsjaxError(f"preprocess: 'size' must be a positive integer, got {size!r}")
-    return int(size)
+    return check_integer(size, "preprocess: field 'size'")
 
 
 # Fixed-point bits of the resize weights for uint8 input, rows then columns. Integer sums are

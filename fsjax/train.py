@@ -27,6 +27,7 @@ from fsjax.config import ModelConfig, TrainConfig, from_dict, to_dict
 from fsjax.data.augment import AugmentConfig, augment_batch
 from fsjax.data.batches import random_batches
 from fsjax.data.dataset import IGNORE
+from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 from fsjax.model import FreespaceNet, init_variables
 from fsjax.train_log import TrainLog
@@ -423,8 +424,7 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
         finite, written before that step) is kept.
     """
     out_dir = Path(out_dir)
-    if isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1:
-        raise FsjaxError(f"fit: 'log_every' must be a positive integer, got {log_every!r}")
+    check_integer(log_every, "fit: field 'log_every'")
     last = checkpoint.manager(out_dir / checkpoint.LAST, keep=train_config.keep)
     best = checkpoint.manager(out_dir / checkpoint.BEST, keep=1)
     resuming = resume and last.latest_step() is not None

@@ -308,7 +308,7 @@ def test_spec_errors(tmp_path):
         load_dataset(str(tmp_path))
     with pytest.raises(FsjaxError, match="synthetic: takes no path"):
         load_dataset("synthetic:count=10")
-    with pytest.raises(FsjaxError, match="'n=0' must be an integer >= 1"):
+    with pytest.raises(FsjaxError, match="option 'n' must be a positive integer, got '0'"):
         load_dataset("synthetic:?n=0")
     with pytest.raises(FsjaxError, match="unknown option.*count"):
         load_dataset("synthetic:?count=10")
@@ -452,9 +452,9 @@ def test_random_batches_close_stops_the_thread():
         next(run)
 
 
-@pytest.mark.parametrize("kwargs, field", [({"batch_size": 0}, "batch size"),
+@pytest.mark.parametrize("kwargs, field", [({"batch_size": 0}, "field 'batch_size'"),
                                            ({"seed": -1}, "seed"),
-                                           ({"start_step": 1.5}, "start step")])
+                                           ({"start_step": 1.5}, "field 'start_step'")])
 def test_random_batches_rejects_bad_arguments(kwargs, field):
     images, labels = small_arrays()
     arguments = {"batch_size": 2, "seed": 0, **kwargs}

@@ -62,7 +62,7 @@ def test_n_keeps_evenly_spaced_frames(nyu_root):
     assert load_dataset(f"nyu:{nyu_root}?n=1", "train").names == ("0",)
     with pytest.raises(FsjaxError, match="'n=11': the train split has 10 frames"):
         load_dataset(f"nyu:{nyu_root}?n=11", "train")
-    with pytest.raises(FsjaxError, match="'n=x' must be a positive integer"):
+    with pytest.raises(FsjaxError, match="option 'n' must be a positive integer, got 'x'"):
         load_dataset(f"nyu:{nyu_root}?n=x", "train")
 
 

@@ -155,7 +155,7 @@ def test_camera_of_another_size_is_refused(run):
 def test_bad_options_are_refused():
     with pytest.raises(FsjaxError, match="border method"):
         pipeline.make_pipeline(MODEL, CAMERA, "diagonal")
-    with pytest.raises(FsjaxError, match="number of border points"):
+    with pytest.raises(FsjaxError, match="field 'n_points' \\(border points per frame\\) must be an integer >= 2"):
         pipeline.make_pipeline(MODEL, CAMERA, "polar", 1)
     with pytest.raises(FsjaxError, match="blur_scale"):
         pipeline.make_pipeline(MODEL, CAMERA, blur_scale=-1.0)

@@ -21,6 +21,7 @@ import numpy as np
 
 from fsjax import preprocess
 from fsjax.data.dataset import Dataset
+from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 
 def prepare(dataset: Dataset, size: int, keep: float = preprocess.DEFAULT_KEEP
@@ -42,8 +43,7 @@ def prepare(dataset: Dataset, size: int, keep: float = preprocess.DEFAULT_KEEP
     Returns:
       ``(images (N, S, S, 3) float32 in [0, 255], labels (N, S, S) uint8)``, read-only.
     """
-    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
-        raise FsjaxError(f"prepare: 'size' must be a positive integer, got {size!r}")
+    check_integer(size, "prepare: field 'size'")
     if not 0.0 < keep <= 1.0:
         raise FsjaxError(f"prepare: 'keep' must be a fraction in (0, 1], got {keep!r}")
     return _prepare(dataset, int(size), float(keep))
@@ -181,8 +181,7 @@ def eval_batches(images: np.ndarray, labels: np.ndarray,
       ``(images (B, S, S, 3), labels (B, S, S), valid (B,) bool)`` host arrays; the last
       batch is padded with zeros, marked ``valid = False``.
     """
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise FsjaxError(f"batch size must be a positive integer, got {batch_size!r}")
+    check_integer(batch_size, "eval_batches: field 'batch_size'")
     for start in range(0, len(images), batch_size):
         count = min(batch_size, len(images) - start)
         valid = np.arange(batch_size) < count
@@ -220,16 +219,11 @@ def _put(out: queue.Queue, item, stop: threading.Event) -> None:
 
 
 def _check_batches_args(images, labels, batch_size, seed, start_step, prefetch) -> None:
-    def integer(value):
-        return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
     if images.ndim != 4 or images.shape[-1] != 3 or labels.shape != images.shape[:3]:
         raise ValueError(f"random_batches: images must be (N, S, S, 3) and labels (N, S, S), "
                          f"got {images.shape} and {labels.shape}")
     if len(images) == 0:
         raise FsjaxError("random_batches: the dataset is empty")
-    for name, value, least in (("batch size", batch_size, 1), ("seed", seed, 0),
-                               ("start step", start_step, 0), ("prefetch", prefetch, 0)):
-        if not integer(value) or value < least:
-            raise FsjaxError(f"random_batches: {name} must be an integer >= {least}, "
-                             f"got {value!r}")
+    for name, value, minimum in (("batch_size", batch_size, 1), ("seed", seed, 0),
+                                 ("start_step", start_step, 0), ("prefetch", prefetch, 0)):
+        check_integer(value, f"random_batches: field '{name}'", minimum)

@@ -39,6 +39,7 @@ import numpy as np
 from fsjax.data.dataset import FREE, IGNORE, OBSTACLE, SPLITS, Dataset
 from fsjax.data.decode import decode_pairs
 from fsjax.data.files import Pair, pair_by_stem, raise_if_problems, relative_to
+from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 
 FLOOR, FLOOR_MAT = 1, 19
@@ -71,8 +72,8 @@ def load_nyu(root: str | Path, split: str = "test", floor_mat: bool = False,
         raise FsjaxError(f"nyu: unknown split {split!r}; expected one of {', '.join(SPLITS)}")
     if not 0.0 <= min_floor < 1.0:
         raise FsjaxError(f"nyu: option 'min_floor={min_floor}' must be in [0, 1)")
-    if n is not None and n < 1:
-        raise FsjaxError(f"nyu: option 'n={n}' must be a positive integer")
+    if n is not None:
+        check_integer(n, "nyu: option 'n'")
     if unlabelled not in UNLABELLED_CHOICES:
         raise FsjaxError(f"nyu: option 'unlabelled={unlabelled}' must be one of "
                          f"{', '.join(UNLABELLED_CHOICES)}")

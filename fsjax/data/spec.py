@@ -34,6 +34,7 @@ from fsjax.data import holdout
 from fsjax.data.camvid import load_camvid
 from fsjax.data.dataset import SPLITS, Dataset
 from fsjax.data.folder import load_folder, load_folder_by_size
+from fsjax.checks import parse_integer
 from fsjax.errors import FsjaxError
 
 
@@ -83,11 +84,9 @@ def _nyu(location: str, options: Mapping[str, str], split: str) -> Dataset:
     except ValueError:
         raise FsjaxError(f"nyu: option 'min_floor={options['min_floor']}' must be a number "
                          f"in [0, 1), e.g. min_floor=0.05") from None
-    n = options.get("n")
-    if n is not None and not n.isdigit():
-        raise FsjaxError(f"nyu: option 'n={n}' must be a positive integer, e.g. n=50")
+    n = parse_integer(options["n"], "nyu: option 'n'") if "n" in options else None
     return load_nyu(_required_path("nyu", location), split, floor_mat == "1", min_floor,
-                    int(n) if n is not None else None, options.get("unlabelled", "obstacle"))
+                    n, options.get("unlabelled", "obstacle"))
 
 
 def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset:
@@ -103,13 +102,7 @@ def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset
     for key, minimum in (("seed", 0), ("n", 1), ("width", 8), ("height", 8), ("blur", 0),
                          ("fixed_camera", 0)):
         if key in options:
-            try:
-                values[key] = int(options[key])
-            except ValueError:
-                values[key] = None
-            if values[key] is None or values[key] < minimum:
-                raise FsjaxError(f"synthetic: option '{key}={options[key]}' must be an integer "
-                                 f">= {minimum}")
+            values[key] = parse_integer(options[key], f"synthetic: option '{key}'", minimum)
     return load_synthetic(split, seed=values.get("seed", 0), n=values.get("n"),
                           width=values.get("width", 480), height=values.get("height", 360),
                           motion_blur=bool(values.get("blur", 0)),
