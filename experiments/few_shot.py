@@ -1,4 +1,4 @@
-"""Few-shot on real frames (issue 14): a synthetic-trained start vs ImageNet alone, N real frames each.
+"""Few-shot on real frames: a synthetic-trained start vs ImageNet alone, N real frames each.
 
 For each N and each start: ``fsjax train`` on N frames of a real set's train split (``n=N``:
 spread over its scenes) at one budget, without validation during training, from either the
@@ -133,7 +133,7 @@ def main(argv=None) -> int:
     print(text)
     body = "\n".join([
         # the scored set in the heading: one section per protocol (--section), told apart
-        f"## Few-shot on real frames: synthetic start vs ImageNet start (issue 14), scored on "
+        f"## Few-shot on real frames: synthetic start vs ImageNet start, scored on "
         f"`{test_spec}`", "",
         f"Each row but the first trains on N frames of `{spec}` (its train split, spread over its "
         f"scenes) at {args.epochs} epochs x {args.samples_per_epoch} frames, batch "

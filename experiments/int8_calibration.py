@@ -1,4 +1,4 @@
-"""int8 calibration levers (issue 16): how the calibration method and frame count move the drop.
+"""int8 calibration levers: how the calibration method and frame count move the drop.
 
 For each calibration method (ONNX Runtime's MinMax and Percentile; its Entropy is left out, see
 :data:`fsjax.export.CALIBRATION_METHODS`) and number of
@@ -93,7 +93,7 @@ def main(argv=None) -> int:
     print(table)
     if args.results:
         body = "\n".join([
-            "## int8 calibration levers (issue 16)", "",
+            "## int8 calibration levers", "",
             f"`{args.checkpoint}` (step {step}) quantized by ONNX Runtime's static QDQ quantization "
             f"(int8 weights per channel, uint8 activations) with each calibration method on frames "
             f"of `{args.data}`'s train split, scored on its {args.split} split ({len(scored)} "

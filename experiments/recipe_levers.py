@@ -1,4 +1,4 @@
-"""The lever table of issue 19: each recipe lever alone, scored on a sequence the model never saw.
+"""The recipe lever table: each recipe lever alone, scored on a sequence the model never saw.
 
 For each lever and seed: ``fsjax train`` on the leave-out spec (``camvid:PATH?holdout=SEQ``: the
 train frames of the other sequences) at one budget, without validation during training (so no
@@ -193,7 +193,7 @@ def main(argv=None) -> int:
     scored_on = (f"`{val_spec}` (its val split, {len(val)} frames)" if args.val_data
                  else f"every frame of the held-out group ({len(val)} frames)")
     body = "\n".join([
-        f"## Recipe levers on frames the model never saw (issue 19): `{args.section}`", "",
+        f"## Recipe levers on frames the model never saw: `{args.section}`", "",
         f"Each lever alone, trained on `{spec}` (its train split) at "
         f"{args.epochs} epochs x {args.samples_per_epoch} frames, batch {args.batch_size}, "
         f"size {args.size}, {'no' if not args.pretrained else 'ImageNet'} backbone; scored on "

@@ -1,7 +1,7 @@
 """Frames/s of the synthetic renderer: this checkout against another (the renderer before a
 change), each in its own process, alternated in blocks so both see the same machine.
 
-    git worktree add /tmp/fsjax-before 5ff0860      # the flat-box renderer (before issue 14)
+    git worktree add /tmp/fsjax-before 5ff0860      # the flat-box renderer (before the room renderer)
     python experiments/render_speed.py --before /tmp/fsjax-before --rounds 4
     python experiments/render_speed.py --before /tmp/fsjax-before --photos ../shared/data/camvid/train
 

@@ -259,7 +259,8 @@ def add_ratios(rows: Sequence[dict]) -> None:
             r["ratio"] = ours[key] / r["median_ms"]
 
 
-# The targets: (task, peer, dtype, batch, highest allowed fsjax/peer time ratio).
+# The speed fsjax must reach against its peers: (task, peer, dtype, batch, highest allowed
+# fsjax/peer time ratio).
 TARGETS = (("inference", "torch-eager", "float32", 1, 0.8), ("inference", "onnxruntime", "float32", 1, 1.0),
            ("inference", "torch-bf16-autocast", "bfloat16", 1, 1.0), ("train", "torch-eager", "float32", None, 1.0))
 

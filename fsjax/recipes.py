@@ -1,12 +1,12 @@
-"""Named training recipes (issue 19) and the command-line flags that pick and adjust them.
+"""Named training recipes and the command-line flags that pick and adjust them.
 
 A recipe fixes the fields of :class:`~fsjax.config.TrainConfig` that decide *how* to train
 (loss, weight EMA, batch-norm start, warm-up) and the :class:`~fsjax.data.augment.AugmentConfig`;
 the budget (epochs, samples, batch, learning rate, seed) stays with the train command's flags.
 Flags given beside ``--recipe`` override the preset's fields.
 
-* ``paper`` - exactly the paper's recipe as fsjax trained it before issue 19 (BCE, the paper's
-  augmentation, no EMA, folded batch norm as loaded, no warm-up): its ablations stay
+* ``paper`` - exactly the paper's recipe as fsjax trained it before recipes existed (BCE, the
+  paper's augmentation, no EMA, folded batch norm as loaded, no warm-up): its ablations stay
   reproducible.
 * ``robust`` - the default, for scenes the model never saw: the paper's augmentation plus
   photometric jitter (contrast, gamma, hue/saturation, noise, JPEG) and random-scale crops,

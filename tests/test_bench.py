@@ -67,7 +67,7 @@ def test_suite_reports_every_figure_with_peer_ratios():
     json.dumps(result)  # the CLI prints it as JSON
 
 
-def test_targets_are_checked_against_the_issue_limits():
+def test_targets_are_checked_against_the_allowed_ratios():
     rows = [{"task": "inference", "impl": "fsjax", "size": 224, "batch": 1, "dtype": "float32", "median_ms": 30.0},
             {"task": "inference", "impl": "torch-eager", "size": 224, "batch": 1, "dtype": "float32", "median_ms": 40.0},
             {"task": "inference", "impl": "onnxruntime", "size": 224, "batch": 1, "dtype": "float32", "median_ms": 25.0}]

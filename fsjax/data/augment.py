@@ -16,11 +16,12 @@ One sample's augmentation (docs/DESIGN.md, "Training"; defaults from the referen
 4. optionally (off by default) hue and saturation jitter in HSV;
 then clip to [0, 255]. Labels keep their values (0, 1, 255 = ignore).
 
-Beyond the paper, all off by default (issue 19: lighting is the main shift between scenes):
+Beyond the paper, all off by default (for scenes the model never saw, where lighting is the main
+shift):
 random-scale crops (a zoom ~U(scale_min, scale_max) at a uniformly random position, merged
 into the affine map), contrast about the frame's mean grey, gamma, Gaussian noise and a
-JPEG-like 8x8 DCT quantisation, and PASTA's amplitude-spectrum perturbation (issue 14:
-synthetic-to-real). Their random draws come from keys of their own, so with them off the
+JPEG-like 8x8 DCT quantisation, and PASTA's amplitude-spectrum perturbation (for
+synthetic-to-real training). Their random draws come from keys of their own, so with them off the
 paper's augmentation is bit for bit what it was.
 """
 
