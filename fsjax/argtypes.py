@@ -24,7 +24,7 @@ def _flag_type(parse: Callable, *rule) -> Callable[[str], object]:
 def integer_at_least(minimum: int) -> Callable[[str], int]:
     """The type of a flag that takes a whole number of at least ``minimum``."""
     convert = _flag_type(checks.parse_integer, minimum)
-    convert.__name__ = "positive integer" if minimum == 1 else f"integer >= {minimum}"
+    convert.__name__ = checks.integer_rule(minimum)
     return convert
 
 
