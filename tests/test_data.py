@@ -17,7 +17,7 @@ from fsjax.data.camvid import load_camvid
 from fsjax.data.dataset import FREE, IGNORE, OBSTACLE, Dataset
 from fsjax.data.files import MAX_PROBLEM_LINES
 from fsjax.data.folder import load_folder
-from fsjax.data.spec import LOADERS, load_dataset
+from fsjax.data.spec import SCHEMES, load_dataset
 from fsjax.errors import FsjaxError
 
 
@@ -308,7 +308,7 @@ def test_spec_errors(tmp_path):
         load_dataset(str(tmp_path))
     with pytest.raises(FsjaxError, match="synthetic: takes no path"):
         load_dataset("synthetic:count=10")
-    with pytest.raises(FsjaxError, match="'n=0' must be an integer >= 1"):
+    with pytest.raises(FsjaxError, match="option 'n' must be a positive integer, got '0'"):
         load_dataset("synthetic:?n=0")
     with pytest.raises(FsjaxError, match="unknown option.*count"):
         load_dataset("synthetic:?count=10")
@@ -322,7 +322,7 @@ def test_spec_errors(tmp_path):
         load_dataset("folder:")
     with pytest.raises(FsjaxError, match="split 'validation'"):
         load_dataset(f"folder:{tmp_path}", "validation")
-    assert set(LOADERS) == {"folder", "camvid", "nyu", "synthetic"}
+    assert set(SCHEMES) == {"folder", "camvid", "nyu", "synthetic"}
 
 
 # --------------------------------------------------------------------------- prepare
@@ -452,9 +452,9 @@ def test_random_batches_close_stops_the_thread():
         next(run)
 
 
-@pytest.mark.parametrize("kwargs, field", [({"batch_size": 0}, "batch size"),
+@pytest.mark.parametrize("kwargs, field", [({"batch_size": 0}, "field 'batch_size'"),
                                            ({"seed": -1}, "seed"),
-                                           ({"start_step": 1.5}, "start step")])
+                                           ({"start_step": 1.5}, "field 'start_step'")])
 def test_random_batches_rejects_bad_arguments(kwargs, field):
     images, labels = small_arrays()
     arguments = {"batch_size": 2, "seed": 0, **kwargs}

@@ -21,11 +21,12 @@
   only).
 
 Options follow a ``?`` as ``key=value`` pairs joined by ``&``. A new scheme is one entry in
-``LOADERS``: a function ``(location, options, split) -> Dataset``.
+``SCHEMES``: a function ``(location, options, split) -> Dataset`` and how its spec is written.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Callable, Mapping
 
@@ -33,6 +34,7 @@ from fsjax.data import holdout
 from fsjax.data.camvid import load_camvid
 from fsjax.data.dataset import SPLITS, Dataset
 from fsjax.data.folder import load_folder, load_folder_by_size
+from fsjax.checks import parse_integer
 from fsjax.errors import FsjaxError
 
 
@@ -82,11 +84,9 @@ def _nyu(location: str, options: Mapping[str, str], split: str) -> Dataset:
     except ValueError:
         raise FsjaxError(f"nyu: option 'min_floor={options['min_floor']}' must be a number "
                          f"in [0, 1), e.g. min_floor=0.05") from None
-    n = options.get("n")
-    if n is not None and not n.isdigit():
-        raise FsjaxError(f"nyu: option 'n={n}' must be a positive integer, e.g. n=50")
+    n = parse_integer(options["n"], "nyu: option 'n'") if "n" in options else None
     return load_nyu(_required_path("nyu", location), split, floor_mat == "1", min_floor,
-                    int(n) if n is not None else None, options.get("unlabelled", "obstacle"))
+                    n, options.get("unlabelled", "obstacle"))
 
 
 def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset:
@@ -102,13 +102,7 @@ def _synthetic(location: str, options: Mapping[str, str], split: str) -> Dataset
     for key, minimum in (("seed", 0), ("n", 1), ("width", 8), ("height", 8), ("blur", 0),
                          ("fixed_camera", 0)):
         if key in options:
-            try:
-                values[key] = int(options[key])
-            except ValueError:
-                values[key] = None
-            if values[key] is None or values[key] < minimum:
-                raise FsjaxError(f"synthetic: option '{key}={options[key]}' must be an integer "
-                                 f">= {minimum}")
+            values[key] = parse_integer(options[key], f"synthetic: option '{key}'", minimum)
     return load_synthetic(split, seed=values.get("seed", 0), n=values.get("n"),
                           width=values.get("width", 480), height=values.get("height", 360),
                           motion_blur=bool(values.get("blur", 0)),
@@ -144,14 +138,25 @@ def _photo_folder(folder: str | None) -> str | None:
     return resolved
 
 
-LOADERS: dict[str, Callable[[str, Mapping[str, str], str], Dataset]] = {
-    "folder": _folder,
-    "camvid": _camvid,
-    "nyu": _nyu,
-    "synthetic": _synthetic,
+@dataclasses.dataclass(frozen=True)
+class Scheme:
+    """A kind of dataset spec: how to load it, and how it is written (for help and errors)."""
+
+    load: Callable[[str, Mapping[str, str], str], Dataset]
+    usage: str
+
+
+SCHEMES: dict[str, Scheme] = {
+    "folder": Scheme(_folder, "folder:PATH[?holdout=P]"),
+    "camvid": Scheme(_camvid, "camvid:PATH[?free=3,4&holdout=P]"),
+    "nyu": Scheme(_nyu, "nyu:PATH[?floor_mat=1&min_floor=0.05&n=50&unlabelled=ignore]"),
+    "synthetic": Scheme(_synthetic, "synthetic[:?seed=S&n=N&width=W&height=H&blur=1&photos=DIR]"),
 }
-USAGE = ("folder:PATH[?holdout=P], camvid:PATH[?free=3,4&holdout=P], "
-         "nyu:PATH[?floor_mat=1&min_floor=0.05&n=50&unlabelled=ignore], synthetic[:?seed=S&n=N&width=W&height=H]")
+
+
+def usage() -> str:
+    """Every scheme's spec, as help texts and errors list them."""
+    return ", ".join(scheme.usage for scheme in SCHEMES.values())
 
 
 def load_dataset(spec: str, split: str = "train") -> Dataset:
@@ -169,9 +174,9 @@ def load_dataset(spec: str, split: str = "train") -> Dataset:
         raise FsjaxError(f"dataset split {split!r} is not one of {', '.join(SPLITS)}")
     scheme, _, rest = spec.partition(":")
     location, _, query = rest.partition("?")
-    if scheme not in LOADERS:
-        raise FsjaxError(f"dataset {spec!r}: unknown kind {scheme!r}; known: {USAGE}")
-    return LOADERS[scheme](location, _parse_options(spec, query), split)
+    if scheme not in SCHEMES:
+        raise FsjaxError(f"dataset {spec!r}: unknown kind {scheme!r}; known: {usage()}")
+    return SCHEMES[scheme].load(location, _parse_options(spec, query), split)
 
 
 def load_dataset_by_size(spec: str, split: str = "test") -> list[Dataset]:
