@@ -277,7 +277,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--samples-per-epoch", type=positive_int, default=200, help="frames per epoch (paper 200)")
     tr.add_argument("--batch-size", type=positive_int, default=16, help="batch size (paper 16)")
     tr.add_argument("--lr", type=float, default=6e-4, help="initial learning rate (paper 0.0006)")
-    tr.add_argument("--pretrained", metavar="TFLITE", help="ImageNet MobileNetV2 .tflite for the backbone")
+    tr.add_argument("--pretrained", metavar="TFLITE",
+                    help="MobileNetV2 .tflite to start from: an ImageNet classifier "
+                         "(mobilenet_v2_1.0_224_quant.tflite: the backbone) or DeepLabV3+ ADE20K "
+                         "(deeplabv3_mnv2_ade20k_int8.tflite: the backbone and head_block_0)")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
     tr.add_argument("--seed", type=non_negative_int, default=0, help="seed of init, batch order, augmentation")
     tr.add_argument("--no-augment", action="store_true", help="train without augmentation")
