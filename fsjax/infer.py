@@ -76,7 +76,6 @@ def run(options: InferOptions) -> dict:
 
     from fsjax import calibration, checkpoint, frames as frames_lib, pipeline, runtime
     from fsjax.outputs import InferWriters
-    from fsjax.ros.messages import points_to_scan
 
     model_config, variables, meta = checkpoint.load_for_inference(Path(options.checkpoint),
                                                                   ema=not options.trained_weights)
@@ -109,8 +108,7 @@ def run(options: InferOptions) -> dict:
                            blur_scale=options.blur_scale)
     scan = None
     if options.border == "polar" and options.bag:  # polar rays mimic a LIDAR: also a LaserScan
-        lo, hi, n = writers.scan
-        scan = jax.jit(jax.vmap(lambda p, v: points_to_scan(p, v, lo, hi, n)))
+        scan = jax.jit(jax.vmap(writers.scan_fn))
     bar = None
     try:
         started = time.perf_counter()
@@ -130,7 +128,8 @@ def run(options: InferOptions) -> dict:
             result = jax.tree_util.tree_map(np.asarray, result)
             ranges = None
             if scan is not None:
-                ranges = np.asarray(scan(result.points, result.point_valid & result.hit))
+                ranges = np.asarray(scan(result.points, result.point_valid & result.hit,
+                                         result.free))
             writers.write(batch, result, ranges)
             bar.update(len(batch))
     finally:

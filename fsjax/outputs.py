@@ -5,7 +5,6 @@ fused occupancy grid (PNG + ``.npy`` + map_server YAML).
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -49,12 +48,13 @@ class InferWriters:
             self.grid_spec = grid_lib.GridSpec.ahead_of(camera)
             self.logodds = grid_lib.empty_grid(self.grid_spec)
             self.grid_step = grid_lib.make_grid_step(camera, model_size, self.grid_spec)
-        self.bag = None
+        self.bag = self.scan = self.scan_fn = None
         if bag:
             self.bag = messages.BagWriter(out / BAG_NAME, frame_id=camera.frame_id)
             self.bag.__enter__()
-        # LaserScan rays: the polar rays' half-plane, [-pi/2, pi/2] about x forward.
-        self.scan = (-math.pi / 2, math.pi / 2, n_points)
+            # LaserScan rays over the ground the camera sees (messages.scan_view); polar only.
+            view, self.scan_fn = messages.make_camera_scan(camera, model_size, n_points)
+            self.scan = (view.angle_min, view.angle_max, n_points)
         self.birdseye = visualize.BirdsEye.for_camera(camera, model_size)
         self.counts = {"frames": 0, "points": 0}
 

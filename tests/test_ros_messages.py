@@ -2,6 +2,7 @@
 bags that rosbags' Reader and AnyReader open; fsjax.ros.decode: Image / CameraInfo decoding."""
 
 import array
+import dataclasses
 import math
 from types import SimpleNamespace
 
@@ -12,7 +13,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from fsjax import grid as grid_lib
+from fsjax import geometry, grid as grid_lib
+from fsjax.config import CameraConfig
 from fsjax.errors import FsjaxError
 from fsjax.ros import decode
 from fsjax.ros import messages as m
@@ -40,7 +42,7 @@ def test_points_to_scan_hand_made():
     assert ranges.shape == (5,) and ranges.dtype == np.float32
     np.testing.assert_allclose(ranges[[0, 2, 3]], [1.5, math.hypot(1.0, 0.05), math.hypot(3, 3)],
                                rtol=1e-6)
-    assert np.isinf(ranges[1]) and np.isinf(ranges[4])
+    assert np.isnan(ranges[1]) and np.isnan(ranges[4])  # no point: no measurement, not +inf
 
 
 def test_points_to_scan_jit_vmap_match_plain():
@@ -50,6 +52,67 @@ def test_points_to_scan_jit_vmap_match_plain():
     scan = jax.jit(m.points_to_scan, static_argnums=(2, 3, 4))
     batched = jax.vmap(lambda p, v: scan(p, v, -1.0, 1.2, 16))(points, valid)
     np.testing.assert_array_equal(np.asarray(batched), plain)
+
+
+def view_of(camera, size, angles, distance):
+    """``(n, M) bool``: the ground at ``distance`` (M,) along each ray ``angles`` (n,) from the
+    base origin falls on the model frame (geometry's forward projection, pinhole: the frames
+    are undistorted)."""
+    pinhole = dataclasses.replace(camera, distortion_model="none", distortion=())
+    ground = np.stack(np.broadcast_arrays(distance[None, :] * np.cos(angles)[:, None],
+                                          distance[None, :] * np.sin(angles)[:, None],
+                                          0.0 * distance[None, :]), axis=-1)
+    uv, ok = geometry.ground_to_pixels(ground.astype(np.float32), pinhole)
+    model = np.asarray(geometry.image_to_model(uv, size, (camera.height, camera.width)))
+    return np.asarray(ok) & np.all((model >= -0.5) & (model < size - 0.5), axis=-1), model
+
+
+def scan_angles(angle_min, angle_max, n):
+    return angle_min + np.arange(n) * m.scan_increment(angle_min, angle_max, n)
+
+
+def test_camera_scan_spans_the_view_and_claims_inf_only_where_seen_free_to_range():
+    size, n = 32, 24
+    camera = CameraConfig.default_for(64, 48, max_range_m=1.5)  # sees the floor to ~2.6 m
+    view = m.scan_view(camera, size)
+    angles = scan_angles(view.angle_min, view.angle_max, n)
+    # Every ray lies in the view: the ground at near_m along it is on the model frame.
+    seen_at_near, _ = view_of(camera, size, angles, np.array([view.near_m * 1.001]))
+    assert seen_at_near.all(), f"rays outside the view: {np.degrees(angles[~seen_at_near[:, 0]])}"
+    assert view.nearest_m < view.near_m < camera.max_range_m
+
+    # Free everywhere but the right third of the model frame (an obstacle region).
+    free = np.ones((size, size), bool)
+    free[:, 2 * size // 3:] = False
+    samples = m.ray_samples(camera, view, n, size)
+    nothing = (np.zeros((1, 3), np.float32), np.zeros(1, bool))
+    ranges = np.asarray(m.scan_ranges(*nothing, free, samples, view.angle_min, view.angle_max,
+                                      n))
+    # Independently: +inf is right only where the ground from near_m out to the max range is
+    # all on the frame and all free.
+    distance = np.linspace(view.near_m, camera.max_range_m, 400)
+    seen, model = view_of(camera, size, angles, distance)
+    pixel = np.clip(np.floor(model + 0.5).astype(int), 0, size - 1)
+    seen_free = seen & free[pixel[..., 1], pixel[..., 0]]
+    clear = seen_free.all(axis=1)
+    assert np.isinf(ranges[clear]).all() and np.isnan(ranges[~clear]).all()
+    assert not (np.isinf(ranges) & ~seen.all(axis=1)).any(), "an out-of-view ray is +inf"
+    assert clear.sum() >= n // 4  # the free left part, seen out to 1.5 m
+    left = seen[-1]  # the leftmost ray: all it sees is free, but it leaves the view early
+    assert left.any() and not left.all() and seen_free[-1][left].all()
+    assert np.isnan(ranges[-1])
+    # An obstacle point in a ray is its range.
+    point = np.array([[np.cos(angles[5]), np.sin(angles[5]), 0.0]], np.float32)
+    with_hit = m.scan_ranges(point, np.ones(1, bool), free, samples, view.angle_min,
+                             view.angle_max, n)
+    assert float(with_hit[5]) == pytest.approx(1.0)
+
+    # All free, but the camera sees the floor only to ~2.6 m: a 10 m scan has no +inf.
+    far = dataclasses.replace(camera, max_range_m=10.0)
+    far_view, scan = m.make_camera_scan(far, size, n)
+    far_ranges = np.asarray(jax.jit(scan)(*nothing, np.ones((size, size), bool)))
+    assert np.isnan(far_ranges).all()
+    assert far_view.angle_min == pytest.approx(view.angle_min)
 
 
 # ----------------------------------------------------------------------------- rosbag2
@@ -305,3 +368,43 @@ def test_processor_fuses_the_grid_over_odometry_poses():
     gap = np.linalg.norm(centres[:, None] - world[None], axis=2).min(axis=1)
     assert gap.max() < 0.15
     assert fused.compiles == 1
+
+
+def test_processor_scan_lies_in_the_view_and_is_inf_only_over_seen_free_floor():
+    """FrameProcessor's LaserScan: rays only inside the camera's view; +inf only on rays whose
+    floor from near_m out to the max range is in the published freespace image, and free."""
+    from fsjax.ros.processor import FrameProcessor
+    from test_pipeline import CAMERA, MODEL, sample_frames, wired_variables
+
+    n = 16
+    processor = FrameProcessor(MODEL, wired_variables(), n_points=n)
+    frames = sample_frames()
+    view = m.scan_view(CAMERA, MODEL.size)
+    infinite = {}
+    for k in (0, 3):  # all flat (free); a textured strip on the left (an obstacle there)
+        result = processor.process(frames[k], 5, CAMERA, "cam")
+        scan = dict(result.messages)["scan"].fields
+        mask = dict(result.messages)["freespace"].fields["data"].reshape(CAMERA.height,
+                                                                          CAMERA.width)
+        angles = scan_angles(scan["angle_min"], scan["angle_max"], n)
+        assert len(scan["ranges"]) == n
+        in_view, _ = view_of(CAMERA, MODEL.size, angles, np.array([view.near_m * 1.001]))
+        outside = np.degrees(angles[~in_view[:, 0]])
+        assert in_view.all(), f"rays outside the camera's view: {outside}"
+        ranges = scan["ranges"]
+        distance = np.linspace(view.near_m, scan["range_max"], 200)
+        seen, _ = view_of(CAMERA, MODEL.size, angles, distance)
+        ground = np.stack(np.broadcast_arrays(distance[None] * np.cos(angles)[:, None],
+                                              distance[None] * np.sin(angles)[:, None], 0.0),
+                          axis=-1)
+        uv, _ = geometry.ground_to_pixels(ground.astype(np.float32), CAMERA)
+        pixel = np.clip(np.floor(np.asarray(uv) + 0.5).astype(int), 0,
+                        [CAMERA.width - 1, CAMERA.height - 1])
+        floor_free = mask[pixel[..., 1], pixel[..., 0]] == 255
+        for i in np.flatnonzero(np.isposinf(ranges)):
+            assert seen[i].all(), f"frame {k}: ray {i} is +inf but leaves the view"
+            assert floor_free[i].all(), f"frame {k}: ray {i} is +inf over non-free floor"
+        assert not np.isneginf(ranges).any()
+        infinite[k] = np.isposinf(ranges)
+    assert infinite[0].sum() >= n // 2 and not infinite[0][[0, -1]].any()  # edges leave early
+    assert not infinite[3][-n // 3:].any()  # the textured left strip is no free floor

@@ -22,8 +22,10 @@ import cv2
 import numpy as np
 import pytest
 
+from fsjax import calibration, geometry
 from fsjax.cli import main
 from fsjax.pointcloud import read_pcd
+from fsjax.ros import messages
 from helpers import SMALL, write_checkpoint
 from test_pipeline import wired_variables
 
@@ -264,6 +266,16 @@ def test_node_answers_frames_like_fsjax_infer(ros, tmp_path, capsys):
                  "--out", str(out), "--camera", str(calibration_yaml(tmp_path / "cam.yaml")),
                  "--points", str(POINTS), "--pcd"]) == 0, capsys.readouterr().err
 
+    # The scan spans at most the calibrated camera's view of the floor: the azimuth of the
+    # image's bottom corners on the ground (the frames are undistorted first).
+    calibrated = calibration.load_camera_yaml(tmp_path / "cam.yaml")
+    corners, _ = geometry.pixels_to_ground(np.array([[-0.5, HEIGHT - 0.5], [WIDTH - 0.5,
+                                                                           HEIGHT - 0.5]]),
+                                           calibrated, distorted=False)
+    edge = float(np.abs(np.arctan2(corners[:, 1], corners[:, 0])).max())
+    assert edge < math.radians(45)
+    view = messages.scan_view(calibrated, MODEL.size)
+    assert f"raytrace_min_range to at least {view.near_m:.2f} m" in node.text()
     total = 0
     for k, stamp in enumerate(stamps):
         cloud = camera.received["points"][stamp]
@@ -277,8 +289,11 @@ def test_node_answers_frames_like_fsjax_infer(ros, tmp_path, capsys):
 
         scan = camera.received["scan"][stamp]
         assert scan.header.frame_id == "base_link" and len(scan.ranges) == POINTS
+        assert -edge <= scan.angle_min < scan.angle_max <= edge, "rays outside the view"
         ranges = np.asarray(scan.ranges)
         assert np.isfinite(ranges).any()
+        # The camera sees the floor to ~2.6 m, short of the 10 m range: no ray is "clear".
+        assert not np.isinf(ranges).any() and scan.range_max == 10.0
         np.testing.assert_allclose(np.sort(ranges[np.isfinite(ranges)]),
                                    np.sort(nearest_per_ray(got, scan)), rtol=1e-5)
 

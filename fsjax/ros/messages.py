@@ -6,13 +6,15 @@ arrays for sequences): :func:`cloud_message` (``sensor_msgs/PointCloud2``), :fun
 :func:`grid_message` (``nav_msgs/OccupancyGrid``). :func:`build_message` instantiates it with a
 message library's classes: :class:`BagWriter` with the ``rosbags`` typestore (no ROS install),
 the live node (:mod:`fsjax.ros.node`) with rclpy's (:func:`rclpy_type`, :func:`rclpy_array`), so
-the bag and the topics carry identical content. :func:`points_to_scan` is the pure-JAX binning
-of border points into LaserScan rays.
+the bag and the topics carry identical content. :func:`scan_ranges` is the pure-JAX LaserScan of
+a camera: border points binned into rays (:func:`points_to_scan`) over the span the camera sees
+(:func:`scan_view`), ``+inf`` only where it saw the floor free out to the max range.
 """
 
 from __future__ import annotations
 
 import array
+import dataclasses
 import importlib
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
@@ -21,9 +23,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fsjax import geometry
+from fsjax.config import CameraConfig
 from fsjax.errors import FsjaxError
 from fsjax.grid import GridSpec, occupancy_values
 from fsjax.pointcloud import FIELDS, valid_rows, xyzi_records
+from fsjax.preprocess import DEFAULT_KEEP
 
 # ----------------------------------------------------------------------------- laser scan
 
@@ -42,7 +47,8 @@ def points_to_scan(points: jax.Array, valid: jax.Array, angle_min: float, angle_
 
     Ray ``i`` points at ``angle_min + i * scan_increment(angle_min, angle_max, n)``; a point
     belongs to the nearest ray (points outside the half-increment margins are dropped).
-    Bins with no point are ``+inf`` (REP 117: no return). Pure; ``n`` is static under jit.
+    Bins with no point are NaN (REP 117: no measurement); only :func:`scan_ranges`, which knows
+    what the camera saw, may turn one into ``+inf``. Pure; ``n`` is static under jit.
 
     Args:
       points: ``(N, 2) or (N, 3) float32`` base frame (only x, y are used).
@@ -59,7 +65,126 @@ def points_to_scan(points: jax.Array, valid: jax.Array, angle_min: float, angle_
     index = jnp.round((jnp.arctan2(y, x) - angle_min) / increment).astype(jnp.int32)
     keep = valid & (index >= 0) & (index < n) & jnp.isfinite(ranges)
     index = jnp.where(keep, index, n)  # n is out of bounds: dropped below
-    return jnp.full((n,), jnp.inf, jnp.float32).at[index].min(ranges, mode="drop")
+    nearest = jnp.full((n,), jnp.inf, jnp.float32).at[index].min(ranges, mode="drop")
+    return jnp.where(jnp.isinf(nearest), jnp.nan, nearest)
+
+
+class ScanView(NamedTuple):
+    """A camera's LaserScan span in the base frame, seen from the base origin (host-side).
+
+    Attributes:
+      angle_min, angle_max: radians, the azimuths of the ground under the model frame's bottom
+        row (the near edge of the view): every ray between them enters the seen ground there.
+      nearest_m: the nearest ground point of that row.
+      near_m: the farthest: each ray of the span sees the ground from at most this distance
+        on, so a costmap that clears from here out (Nav2 ``raytrace_min_range``) clears only
+        ground the camera saw.
+    """
+
+    angle_min: float
+    angle_max: float
+    nearest_m: float
+    near_m: float
+
+
+class RaySamples(NamedTuple):
+    """Each LaserScan ray's ground samples in the model frame, from the base origin out to
+    the max range (host-side, per camera; :func:`ray_samples`).
+
+    Attributes:
+      rows, cols: ``(n, M) int32`` the freespace map pixel under each sample (0 where unseen).
+      seen: ``(n, M) bool`` the sample lies on the model frame.
+      near: ``(n, M) bool`` the sample is nearer than ``ScanView.near_m``.
+    """
+
+    rows: np.ndarray
+    cols: np.ndarray
+    seen: np.ndarray
+    near: np.ndarray
+
+
+def _pinhole(camera: CameraConfig) -> CameraConfig:
+    """The camera of the network's input: frames reach it undistorted with the same K."""
+    return dataclasses.replace(camera, distortion_model="none", distortion=(),
+                               max_range_m=1e6)
+
+
+def scan_view(camera: CameraConfig, size: int, keep: float = DEFAULT_KEEP) -> ScanView:
+    """The LaserScan span of ``camera`` (see :class:`ScanView`): the intrinsics and mounting
+    give the ground under the model frame's bottom row. Assumes the base origin is on the
+    near side of that ground segment (a camera looking away from the robot)."""
+    columns = np.linspace(0.0, size - 1.0, 2 * size - 1)
+    uv = np.stack([columns, np.full_like(columns, size - 1.0)], axis=-1)
+    ground, ok = jax.device_get(geometry.model_pixels_to_ground(uv, None, _pinhole(camera),
+                                                                size, keep))
+    if not ok.any():
+        raise FsjaxError("scan: the bottom row of the image does not see the ground; check "
+                         "field(s) pitch_deg, roll_deg (or camera_to_base)")
+    xy = ground[ok, :2].astype(np.float64)
+    azimuth = np.arctan2(xy[:, 1], xy[:, 0])
+    centre = azimuth[len(azimuth) // 2]
+    offset = (azimuth - centre + np.pi) % (2 * np.pi) - np.pi
+    distance = np.hypot(xy[:, 0], xy[:, 1])
+    if offset.max() - offset.min() < 1e-6:
+        raise FsjaxError("scan: the image's bottom row spans no angle seen from the base "
+                         "origin; check field(s) x_m, y_m, yaw_deg (or camera_to_base)")
+    return ScanView(float(centre + offset.min()), float(centre + offset.max()),
+                    float(distance.min()), float(distance.max()))
+
+
+def ray_samples(camera: CameraConfig, view: ScanView, n: int, size: int,
+                keep: float = DEFAULT_KEEP, count: int | None = None) -> RaySamples:
+    """Sample each of the ``n`` rays of ``view`` on the ground, ``count`` times (default
+    ``4 * size``, under half a model pixel apart) from half ``view.nearest_m`` to
+    ``camera.max_range_m`` evenly in inverse distance (as image rows run), and find the
+    freespace map pixel each sample falls on. Host-side; static per camera."""
+    count = 4 * size if count is None else count
+    angles = view.angle_min + np.arange(n) * scan_increment(view.angle_min, view.angle_max, n)
+    distance = 1.0 / np.linspace(2.0 / view.nearest_m, 1.0 / camera.max_range_m, count)
+    direction = np.stack([np.cos(angles), np.sin(angles), np.zeros(n)], axis=-1)
+    ground = (distance[None, :, None] * direction[:, None, :]).astype(np.float32)
+    uv, ok = jax.device_get(geometry.ground_to_pixels(ground, _pinhole(camera)))
+    model = np.asarray(geometry.image_to_model(uv, size, (camera.height, camera.width), keep))
+    pixel = np.floor(model + 0.5)  # the nearest pixel, as the border methods sample
+    seen = ok & np.all((pixel >= 0) & (pixel <= size - 1), axis=-1)
+    pixel = np.where(seen[..., None], pixel, 0).astype(np.int32)
+    near = np.broadcast_to(distance < view.near_m, seen.shape)
+    return RaySamples(pixel[..., 1], pixel[..., 0], seen, near.copy())
+
+
+def scan_ranges(points: jax.Array, valid: jax.Array, free: jax.Array, samples: RaySamples,
+                angle_min: float, angle_max: float, n: int) -> jax.Array:
+    """A camera's LaserScan ranges, REP 117: the nearest valid point of each ray (an
+    obstacle); else ``+inf`` (nothing within range) where the camera saw the ray's ground
+    free from ``ScanView.near_m`` (and wherever it saw it nearer) all the way out to the max
+    range; else NaN (no measurement: unseen, or seen free only part of the way).
+
+    Pure; ``angle_min``, ``angle_max`` and ``n`` are static under jit.
+
+    Args:
+      points, valid: obstacle points ``(N, 2|3) float32`` base frame and ``(N,) bool``.
+      free: ``(S, S) bool`` the freespace map the points came from.
+      samples: :func:`ray_samples` for these angles and ``n``.
+    Returns:
+      ranges ``(n,) float32`` metres.
+    """
+    nearest = points_to_scan(points, valid, angle_min, angle_max, n)
+    free = jnp.asarray(free, bool)
+    seen_free = free[samples.rows, samples.cols] & samples.seen
+    clear = jnp.all(seen_free | (samples.near & ~samples.seen), axis=1)
+    return jnp.where(jnp.isnan(nearest), jnp.where(clear, jnp.inf, jnp.nan), nearest)
+
+
+def make_camera_scan(camera: CameraConfig, size: int, n: int, keep: float = DEFAULT_KEEP):
+    """``(view, scan)``: ``camera``'s :class:`ScanView` and ``scan(points, valid, free) ->
+    ranges``, :func:`scan_ranges` over ``n`` rays of that view (pure, not jitted)."""
+    view = scan_view(camera, size, keep)
+    samples = ray_samples(camera, view, n, size, keep)
+
+    def scan(points, valid, free):
+        return scan_ranges(points, valid, free, samples, view.angle_min, view.angle_max, n)
+
+    return view, scan
 
 
 # ----------------------------------------------------------------------------- ROS messages
@@ -126,10 +251,11 @@ def scan_message(ranges, angle_min: float, angle_max: float, angle_increment: fl
                  stamp_ns: int, range_min: float, range_max: float, intensities=None,
                  frame_id: str = "base_link", scan_time: float = 0.0,
                  time_increment: float = 0.0) -> RosMessage:
-    """``sensor_msgs/msg/LaserScan`` from per-ray ranges (+inf = no return, REP 117).
+    """``sensor_msgs/msg/LaserScan`` from per-ray ranges (REP 117: +inf nothing within range,
+    NaN no measurement).
 
     Args:
-      ranges: ``(n,) float32`` metres (e.g. from :func:`points_to_scan`).
+      ranges: ``(n,) float32`` metres (e.g. from :func:`scan_ranges`).
       angle_min, angle_max, angle_increment: radians (see :func:`scan_increment`).
       stamp_ns: integer nanoseconds.
       range_min, range_max: valid range interval of the "sensor", metres.

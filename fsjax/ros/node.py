@@ -12,6 +12,7 @@ Imports rclpy: import this module only after :func:`fsjax.ros.require_rclpy`.
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import signal
 import sys
@@ -184,6 +185,13 @@ class FreespaceNode(Node):
         self.processor.prepare(camera)  # warm-up: compile before the first frame arrives
         self.get_logger().info(f"pipeline compiled for {camera.width}x{camera.height} in "
                                f"{time.perf_counter() - tic:.1f} s")
+        view = self.processor.compiled.scan_view
+        if view is not None:
+            self.get_logger().info(
+                f"scan: {math.degrees(view.angle_min):.1f} to {math.degrees(view.angle_max):.1f}"
+                f" deg, the floor seen from {view.nearest_m:.2f} m; set the costmap's "
+                f"raytrace_min_range to at least {view.near_m:.2f} m so that it clears only seen "
+                f"floor")
         self.worker = threading.Thread(target=self._work, name="fsjax-worker", daemon=True)
         self.worker.start()
         self.create_subscription(Image, args.image_topic, self._on_image, qos)

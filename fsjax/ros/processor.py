@@ -8,7 +8,6 @@ No rclpy here, so it runs (and is tested) without ROS; :mod:`fsjax.ros.node` fee
 
 from __future__ import annotations
 
-import math
 import time
 from typing import NamedTuple
 
@@ -20,9 +19,6 @@ from fsjax.config import CameraConfig, ModelConfig
 from fsjax.pointcloud import blur_weight
 from fsjax.ros import messages
 
-# LaserScan rays: the polar rays' half-plane, [-pi/2, pi/2] about x forward (as fsjax infer).
-SCAN_ANGLES = (-math.pi / 2, math.pi / 2)
-
 
 class Compiled(NamedTuple):
     """Everything compiled for one camera (and so one frame size)."""
@@ -30,7 +26,8 @@ class Compiled(NamedTuple):
     camera: CameraConfig
     run: object            # frames (1, H, W, 3) uint8 -> PipelineOutput
     undistort: object      # host-side Undistorter or None
-    scan: object           # (points, valid) -> ranges, or None
+    scan: object           # (points, valid, free) -> ranges, or None
+    scan_view: object      # messages.ScanView of the scan, or None
     grid_step: object      # see fsjax.grid.make_grid_step
     grid_spec: grid_lib.GridSpec
     forward_xy: np.ndarray  # the optical axis on the ground plane (for "behind the camera")
@@ -88,17 +85,17 @@ class FrameProcessor:
         compiled = run.lower(self.variables, jax.ShapeDtypeStruct(
             (1, camera.height, camera.width, 3), np.uint8)).compile()
         compiled_run = lambda frames: compiled(self.variables, frames)  # noqa: E731
-        scan = None
+        scan = view = None
         if self.method == "polar":
-            lo, hi = SCAN_ANGLES
-            scan = jax.jit(lambda p, v: messages.points_to_scan(p, v, lo, hi, self.n_points))
+            view, scan = messages.make_camera_scan(camera, size, self.n_points)
+            scan = jax.jit(scan)
         spec = self.fused_spec if self.fuse and self.fused_spec else \
             grid_lib.GridSpec.ahead_of(camera, self.grid_resolution_m)
         transform = np.asarray(geometry.camera_to_base(camera))
         axis = transform[:2, 2]
         norm = float(np.hypot(*axis))
         self.compiled = Compiled(camera, compiled_run, pipeline.undistorter_for(camera), scan,
-                                 grid_lib.make_grid_step(camera, size, spec), spec,
+                                 view, grid_lib.make_grid_step(camera, size, spec), spec,
                                  axis / norm if norm > 1e-3 else np.zeros(2), transform[:2, 3])
         self.compiles += 1
         # Warm up the host-side jits too, so the first real frame is not the slow one.
@@ -117,7 +114,7 @@ class FrameProcessor:
         valid = out.point_valid & finite & ahead
         dropped = int((out.point_valid & ~valid).sum())
         points = np.where(valid[:, None], points, 0.0).astype(np.float32)
-        ranges = None if c.scan is None else np.asarray(c.scan(points, valid & out.hit))
+        ranges = None if c.scan is None else np.asarray(c.scan(points, valid & out.hit, out.free))
         if self.fuse:
             if self.logodds is None:
                 self.logodds = grid_lib.empty_grid(c.grid_spec)
@@ -157,7 +154,7 @@ class FrameProcessor:
         msgs = [("points", messages.cloud_message(points, intensity, valid, stamp_ns,
                                                   self.frame_id))]
         if ranges is not None:
-            lo, hi = SCAN_ANGLES
+            lo, hi = c.scan_view.angle_min, c.scan_view.angle_max
             msgs.append(("scan", messages.scan_message(
                 ranges, lo, hi, messages.scan_increment(lo, hi, self.n_points), stamp_ns, 0.0,
                 camera.max_range_m, float(out.blur) * self.blur_scale, frame_id=self.frame_id)))
