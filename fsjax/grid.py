@@ -7,7 +7,7 @@ it ends; cells no ray crosses stay unknown. Frames are fused in log-odds, each w
 paper weights points by the frame's blur factor: :func:`fsjax.pointcloud.blur_weight`).
 
 * Pure JAX (jit/vmap-able): :func:`update_grid`, :func:`accumulate_grid`, :func:`frame_rays`.
-* Host side: :func:`occupancy_values` (ROS int8 cells), :func:`grid_to_image`,
+* Host side: :func:`occupancy_values` (ROS int8 cells: 100 / 0 / -1), :func:`grid_to_image`,
   :func:`grid_to_png`, :func:`write_map` (PNG + ``.npy`` + map_server YAML).
 """
 
@@ -249,12 +249,28 @@ def make_grid_step(camera: CameraConfig, size: int, grid_spec: GridSpec,
     return jax.jit(step)
 
 
+# map_server's trinary thresholds on p = (255 - pixel) / 255. One observation already moves a
+# cell off 0.5 (free p = 0.4, occupied p = 0.7), and unknown is exactly p = 0.5 (pixel 128), so
+# the thresholds sit close around 0.5 instead of the usual 0.25 / 0.65.
+MAP_FREE_THRESH = 0.45
+MAP_OCCUPIED_THRESH = 0.55
+
+
+# The only OccupancyGrid cells sent: Nav2's static layer (trinary_costmap, lethal_cost_threshold
+# 100, unknown_cost_value -1, track_unknown_space) reads 100 as LETHAL, -1 as NO_INFORMATION and
+# 0 as FREE_SPACE; 1..99 would be free space, or 99 inscribed, never lethal.
+OCCUPIED, FREE, UNKNOWN = 100, 0, -1
+
+
 def occupancy_values(logodds) -> np.ndarray:
-    """ROS ``OccupancyGrid.data`` of a grid: ``(H, W) int8``, -1 where unknown (log-odds exactly
-    0: no ray ever reached the cell), else the occupancy probability in percent, 0..100."""
-    logodds = np.asarray(logodds, np.float32)
-    percent = np.round(100.0 / (1.0 + np.exp(-logodds.astype(np.float64))))
-    return np.where(logodds == 0, -1, percent).astype(np.int8)
+    """ROS ``OccupancyGrid.data`` of a grid: ``(H, W) int8``, map_server's trinary rule on
+    ``p = sigmoid(logodds)``: 100 where ``p > MAP_OCCUPIED_THRESH``, 0 where
+    ``p < MAP_FREE_THRESH``, -1 elsewhere (never seen: log-odds exactly 0)."""
+    p = 1.0 / (1.0 + np.exp(-np.asarray(logodds, np.float64)))
+    # Cells between the thresholds (seen too little, or both ways) are unknown, never free.
+    values = np.where(p > MAP_OCCUPIED_THRESH, OCCUPIED,
+                      np.where(p < MAP_FREE_THRESH, FREE, UNKNOWN))
+    return values.astype(np.int8)
 
 
 def grid_to_image(logodds, grid_spec: GridSpec | None = None, poses=None) -> np.ndarray:
@@ -307,13 +323,6 @@ def grid_to_png(logodds, path, grid_spec: GridSpec | None = None, poses=None) ->
     _check_png_path(path)
     if not cv2.imwrite(str(path), grid_to_image(logodds, grid_spec, poses)):
         raise FsjaxError(f"{path}: cannot write PNG file")
-
-
-# map_server's trinary thresholds on p = (255 - pixel) / 255. One observation already moves a
-# cell off 0.5 (free p = 0.4, occupied p = 0.7), and unknown is exactly p = 0.5 (pixel 128), so
-# the thresholds sit close around 0.5 instead of the usual 0.25 / 0.65.
-MAP_FREE_THRESH = 0.45
-MAP_OCCUPIED_THRESH = 0.55
 
 
 def write_map(logodds, png_path, grid_spec: GridSpec) -> dict[str, Path]:

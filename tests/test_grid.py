@@ -150,7 +150,7 @@ def test_no_return_rays_are_free_to_their_end_and_hits_occupied():
     assert grid[cell_of(3.5, 3.5)] == 0                     # nothing looked there: unknown
     values = g.occupancy_values(grid)
     assert values.dtype == np.int8
-    assert values[cell_of(2.2, 0.2)] == 70 and values[cell_of(2.2, -2.2)] == 40
+    assert values[cell_of(2.2, 0.2)] == 100 and values[cell_of(2.2, -2.2)] == 0
     assert values[cell_of(3.5, 3.5)] == -1
 
 

@@ -12,6 +12,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from fsjax import visualize
 from fsjax.cli import main
+from fsjax.grid import occupancy_values
 from fsjax.pointcloud import read_pcd
 from helpers import write_checkpoint
 from test_pipeline import MODEL, wired_variables
@@ -94,8 +95,9 @@ def test_infer_on_camvid_frames(tmp_path, camvid_dir, checkpoint_dir, capsys):
     assert (last.info.height, last.info.width) == logodds.shape
     assert last.info.resolution == pytest.approx(meta["resolution"])
     cells = np.asarray(last.data).reshape(logodds.shape)
-    np.testing.assert_array_equal(cells == -1, logodds == 0)
-    assert (cells > 50).any() and ((cells >= 0) & (cells < 50)).any()  # occupied and free
+    np.testing.assert_array_equal(cells, occupancy_values(logodds))
+    assert (cells[logodds == 0] == -1).all()  # never seen: unknown
+    assert (cells == 100).any() and (cells == 0).any()  # occupied and free
 
 
 def test_infer_on_a_video_with_a_calibration_of_another_resolution(tmp_path, checkpoint_dir,

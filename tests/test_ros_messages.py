@@ -230,8 +230,21 @@ def test_bag_with_grid_and_image_opens_with_any_reader(tmp_path):
     assert (grid.info.origin.position.x, grid.info.origin.position.y) == (1.0, -2.0)
     assert grid.info.origin.orientation.w == 1.0
     data = np.asarray(grid.data).reshape(3, 4)
-    assert data[0, 1] == 70 and data[2, 3] == 40 and data[1, 1] == -1
+    assert data[0, 1] == 100 and data[2, 3] == 0 and data[1, 1] == -1
     assert got["/fsjax/points"].width == VALID.sum()
+
+
+def test_grid_cells_are_what_nav2_reads_as_lethal_free_unknown():
+    """Nav2's static layer (trinary) calls only 100 lethal: an occupied cell must be 100, not
+    its occupancy percent (51..99 would read as free space)."""
+    spec = grid_lib.GridSpec(resolution_m=0.5, width_cells=8, height_cells=1)
+    # Unseen; one blurred hit (p 0.56); one hit; clamped hits; one free ray; a weak free ray
+    # (p 0.475); seen both ways (p 0.51); clamped free.
+    logodds = np.array([[0.0, 0.25, 0.85, 3.5, -0.4, -0.1, 0.05, -2.0]], np.float32)
+    data = np.asarray(m.grid_message(logodds, spec, 1, "odom").fields["data"])
+    assert data.dtype == np.int8
+    assert data.tolist() == [-1, 100, 100, 100, 0, -1, -1, 0]
+    assert not ((data > 0) & (data < 100)).any()
 
 
 def test_image_message_mono_and_rgb():

@@ -308,6 +308,7 @@ def test_node_answers_frames_like_fsjax_infer(ros, tmp_path, capsys):
         cells = np.asarray(grid.data, np.int8).reshape(grid.info.height, grid.info.width)
         assert (cells == -1).any(), "unknown cells"
         assert ((cells >= 0) & (cells < 50)).any(), "free cells"
+        assert set(np.unique(cells)) <= {-1, 0, 100}, "Nav2 reads only 100 as lethal"
         occupied = np.argwhere(cells > 50)
         assert len(occupied), "occupied cells"
         res, ox, oy = grid.info.resolution, grid.info.origin.position.x, grid.info.origin.position.y
@@ -464,4 +465,4 @@ def test_rclpy_messages_carry_the_bag_content():
         assert live.header.stamp.nanosec == stored.header.stamp.nanosec
         assert live.header.frame_id == stored.header.frame_id
     grid = messages.build_message(cases[3], messages.rclpy_type, messages.rclpy_array)
-    assert list(grid.data) == [-1, 70, 40, 57, -1, -1]
+    assert list(grid.data) == [-1, 100, 0, 100, -1, -1]

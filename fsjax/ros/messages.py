@@ -313,8 +313,9 @@ def _pose(x: float, y: float) -> RosMessage:
 
 
 def grid_message(logodds, grid_spec: GridSpec, stamp_ns: int, frame_id: str) -> RosMessage:
-    """``nav_msgs/msg/OccupancyGrid`` of a log-odds grid (:mod:`fsjax.grid`): cells -1 unknown,
-    0..100 occupancy percent, row-major from the cell at ``grid_spec.origin_xy``."""
+    """``nav_msgs/msg/OccupancyGrid`` of a log-odds grid (:mod:`fsjax.grid`): cells 100
+    occupied, 0 free, -1 unknown (:func:`fsjax.grid.occupancy_values`), row-major from the cell
+    at ``grid_spec.origin_xy``."""
     values = occupancy_values(logodds)
     if values.shape != (grid_spec.height_cells, grid_spec.width_cells):
         raise FsjaxError(f"OccupancyGrid: grid has shape {values.shape}, the grid spec "
