@@ -380,6 +380,11 @@ def test_processor_fuses_the_grid_over_odometry_poses():
     centres = (rows_cols[:, ::-1] + 0.5) * 0.1 - 4.0  # (x, y); the grid's origin is (-4, -4)
     gap = np.linalg.norm(centres[:, None] - world[None], axis=2).min(axis=1)
     assert gap.max() < 0.15
+    # A frame with no pose at its stamp is published but not fused: the grid stays as it was.
+    before = np.asarray(fused.logodds).copy()
+    unposed = fused.process(frame, 12, camera, "cam", pose=None, grid_frame_id="odom")
+    assert [name for name, _ in unposed.messages] == names and unposed.points > 0
+    np.testing.assert_array_equal(np.asarray(fused.logodds), before)
     assert fused.compiles == 1
 
 
@@ -421,3 +426,41 @@ def test_processor_scan_lies_in_the_view_and_is_inf_only_over_seen_free_floor():
         infinite[k] = np.isposinf(ranges)
     assert infinite[0].sum() >= n // 2 and not infinite[0][[0, -1]].any()  # edges leave early
     assert not infinite[3][-n // 3:].any()  # the textured left strip is no free floor
+
+
+# ----------------------------------------------------------------------------- poses
+
+
+def test_a_turning_robot_puts_a_fixed_obstacle_in_one_world_cell():
+    """Odometry at 10 Hz of a robot turning in place at 1 rad/s (through yaw +-pi); images
+    between odometry messages. The obstacle, seen in the base frame at each image's true pose,
+    lands in its own world cell when fused with the pose interpolated to the image's stamp."""
+    from fsjax.ros.poses import PoseBuffer, pose_at
+
+    rate, start_yaw, ms = 1.0, 2.9, 1_000_000
+    true_yaw = lambda t_ns: start_yaw + rate * t_ns * 1e-9  # noqa: E731
+    buffer = PoseBuffer()
+    for k in range(11):  # 0 .. 1 s
+        buffer.add(k * 100 * ms, (0.0, 0.0, float(np.angle(np.exp(1j * true_yaw(k * 100 * ms))))))
+    assert not buffer.add(500 * ms, (0.0, 0.0, 0.0))  # not newer: ignored
+    spec = grid_lib.GridSpec(resolution_m=0.05, width_cells=120, height_cells=120,
+                             origin_xy=(-3.0, -3.0))
+    world = np.array([-2.0, 0.6])  # ahead of the robot at yaw ~2.9 .. 3.9 rad
+    cells = []
+    for stamp in (130 * ms, 250 * ms, 960 * ms):  # between odometry messages (250: across pi)
+        yaw = true_yaw(stamp)
+        c, s = math.cos(yaw), math.sin(yaw)
+        seen = np.array([[c * world[0] + s * world[1], -s * world[0] + c * world[1], 0.0]],
+                        np.float32)  # the obstacle in the base frame at the true pose
+        pose = buffer.at(stamp)
+        assert pose is not None and abs(math.remainder(pose[2] - yaw, 2 * math.pi)) < 1e-3
+        logodds = np.asarray(grid_lib.update_grid(grid_lib.empty_grid(spec), seen,
+                                                  np.ones(1, bool), 1.0, np.array(pose), spec))
+        cells.append(tuple(np.argwhere(logodds > 0)[0]))
+    expected = tuple(np.floor((world[::-1] - [-3.0, -3.0]) / 0.05).astype(int))
+    assert cells == [expected] * 3
+    # Outside the buffer there is no pose (the latest is not used in its place).
+    assert buffer.at(1_000 * ms + 1) is None and buffer.at(-1) is None
+    assert pose_at([], np.zeros((0, 3)), 0) is None
+    between = pose_at([0, 10], [[0, 0, 3.0], [2, 0, -3.1]], 5)  # the short way, through pi
+    assert between == pytest.approx((1.0, 0.0, 3.0 + (2 * math.pi - 6.1) / 2), abs=1e-6)

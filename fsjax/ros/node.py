@@ -33,6 +33,7 @@ from fsjax import calibration, checkpoint, geometry, runtime
 from fsjax.config import CameraConfig
 from fsjax.errors import FsjaxError
 from fsjax.ros import decode, messages
+from fsjax.ros.poses import PoseBuffer
 from fsjax.ros.processor import FrameProcessor
 
 # ROS parameters (name, type) that take their defaults from the flags / calibration file.
@@ -41,6 +42,8 @@ MOUNTING_PARAMETERS = ("height_m", "pitch_deg", "roll_deg", "yaw_deg", "x_m", "y
 OUTPUTS = {"points": "sensor_msgs/msg/PointCloud2", "scan": "sensor_msgs/msg/LaserScan",
            "freespace": "sensor_msgs/msg/Image", "grid": "nav_msgs/msg/OccupancyGrid",
            "overlay": "sensor_msgs/msg/Image"}
+# How long a frame waits for the odometry to pass its stamp (odometry often lags the camera).
+ODOM_WAIT_S = 0.1
 
 
 class Ros2Publisher:
@@ -111,7 +114,7 @@ class Stats:
     """Frames published, latencies (image stamp -> publish) and pipeline times per report."""
 
     def __init__(self):
-        self.published = self.received = self.rejected = 0
+        self.published = self.received = self.rejected = self.unposed = 0
         self._latency, self._pipeline = deque(), deque()
         self._since = time.monotonic()
         self._lock = threading.Lock()
@@ -138,8 +141,10 @@ class Stats:
                       f"p95 {own95:.1f} ms)")
         else:
             timing = "no frames"
+        unposed = f", {self.unposed} not fused (no odometry at their stamp)" if self.unposed else ""
         return (f"{fps:.1f} fps, {timing}; totals: {self.received} received, "
-                f"{self.published} published, {dropped} dropped, {self.rejected} rejected")
+                f"{self.published} published, {dropped} dropped, {self.rejected} rejected"
+                f"{unposed}")
 
 
 class FreespaceNode(Node):
@@ -161,6 +166,7 @@ class FreespaceNode(Node):
             blur_reference=p("blur_reference"), network=network)
         self.info_camera: CameraConfig | None = None
         self.pose, self.odom_frame = None, None
+        self.poses = PoseBuffer()
         outputs = {name: (msgtype, f"~/{name}") for name, msgtype in OUTPUTS.items()
                    if name != "overlay" or args.overlay}
         if args.border != "polar":
@@ -248,7 +254,13 @@ class FreespaceNode(Node):
 
     def _on_odom(self, msg) -> None:
         p = msg.pose.pose
-        self.pose = (float(p.position.x), float(p.position.y), decode.yaw_of(p.orientation))
+        pose = (float(p.position.x), float(p.position.y), decode.yaw_of(p.orientation))
+        stamp = decode.stamp_ns(msg.header)
+        if not self.poses.add(stamp, pose):
+            self.problems.warn(f"odometry {stamp}: field 'header.stamp' is not newer than the "
+                               f"last pose; ignored")
+            return
+        self.pose = pose
         self.odom_frame = msg.header.frame_id or "odom"
 
     def _on_image(self, msg) -> None:
@@ -287,7 +299,7 @@ class FreespaceNode(Node):
             if self.pose is None:
                 raise FsjaxError("no odometry received yet; the fused grid needs a pose")
             self.processor.fused_grid_for(*self.pose[:2])
-            pose, grid_frame = self.pose, self.odom_frame
+            pose, grid_frame = self._pose_at(stamp), self.odom_frame
         result = self.processor.process(frame, stamp, camera, msg.header.frame_id or "camera",
                                         pose, grid_frame)
         if result.dropped_points:
@@ -301,6 +313,20 @@ class FreespaceNode(Node):
             self.publisher.publish(name, message)
         now = self.get_clock().now().nanoseconds
         self.stats.record((now - stamp) * 1e-9, result.pipeline_s)
+
+    def _pose_at(self, stamp: int):
+        """The odometry pose at the image's stamp (waiting up to ODOM_WAIT_S for odometry to
+        pass it), or None, reported and counted: the frame is then not fused."""
+        deadline = time.monotonic() + ODOM_WAIT_S
+        while (self.poses.span() or (0, -1))[1] < stamp and time.monotonic() < deadline:
+            time.sleep(0.005)
+        pose = self.poses.at(stamp)
+        if pose is None:
+            self.stats.unposed += 1
+            first, last = self.poses.span() or (0, 0)
+            self.problems.warn(f"frame {stamp}: no odometry around its stamp (poses from "
+                               f"{first} to {last}); not fused into the grid")
+        return pose
 
     def stop(self) -> None:
         self._stop.set()

@@ -122,8 +122,8 @@ class FrameProcessor:
             start = self.logodds
         else:
             weight, start = np.float32(1.0), grid_lib.empty_grid(c.grid_spec)
-        logodds = c.grid_step(start, out.uv, out.hit, points, valid, weight,
-                              np.asarray(pose, np.float32))
+        logodds = start if pose is None else c.grid_step(
+            start, out.uv, out.hit, points, valid, weight, np.asarray(pose, np.float32))
         return out, points, valid, ranges, logodds, dropped, pipeline_s
 
     def fused_grid_for(self, x: float, y: float) -> None:
@@ -141,7 +141,8 @@ class FrameProcessor:
         Args:
           stamp_ns: the image's stamp, put on every message.
           image_frame_id: frame of the freespace / overlay images (the camera's).
-          pose: robot (x, y, yaw) in the odometry frame, when fusing.
+          pose: robot (x, y, yaw) in the odometry frame at the image's stamp, when fusing;
+            None: no pose for this frame, so it is not fused (the grid is published unchanged).
           grid_frame_id: frame of the grid (the odometry frame when fusing; else frame_id).
         """
         c = self.prepare(camera)
