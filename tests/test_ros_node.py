@@ -22,8 +22,10 @@ import cv2
 import numpy as np
 import pytest
 
+from fsjax import calibration, geometry
 from fsjax.cli import main
 from fsjax.pointcloud import read_pcd
+from fsjax.ros import messages
 from helpers import SMALL, write_checkpoint
 from test_pipeline import wired_variables
 
@@ -264,6 +266,16 @@ def test_node_answers_frames_like_fsjax_infer(ros, tmp_path, capsys):
                  "--out", str(out), "--camera", str(calibration_yaml(tmp_path / "cam.yaml")),
                  "--points", str(POINTS), "--pcd"]) == 0, capsys.readouterr().err
 
+    # The scan spans at most the calibrated camera's view of the floor: the azimuth of the
+    # image's bottom corners on the ground (the frames are undistorted first).
+    calibrated = calibration.load_camera_yaml(tmp_path / "cam.yaml")
+    corners, _ = geometry.pixels_to_ground(np.array([[-0.5, HEIGHT - 0.5], [WIDTH - 0.5,
+                                                                           HEIGHT - 0.5]]),
+                                           calibrated, distorted=False)
+    edge = float(np.abs(np.arctan2(corners[:, 1], corners[:, 0])).max())
+    assert edge < math.radians(45)
+    view = messages.scan_view(calibrated, MODEL.size)
+    assert f"raytrace_min_range to at least {view.near_m:.2f} m" in node.text()
     total = 0
     for k, stamp in enumerate(stamps):
         cloud = camera.received["points"][stamp]
@@ -277,8 +289,11 @@ def test_node_answers_frames_like_fsjax_infer(ros, tmp_path, capsys):
 
         scan = camera.received["scan"][stamp]
         assert scan.header.frame_id == "base_link" and len(scan.ranges) == POINTS
+        assert -edge <= scan.angle_min < scan.angle_max <= edge, "rays outside the view"
         ranges = np.asarray(scan.ranges)
         assert np.isfinite(ranges).any()
+        # The camera sees the floor to ~2.6 m, short of the 10 m range: no ray is "clear".
+        assert not np.isinf(ranges).any() and scan.range_max == 10.0
         np.testing.assert_allclose(np.sort(ranges[np.isfinite(ranges)]),
                                    np.sort(nearest_per_ray(got, scan)), rtol=1e-5)
 
@@ -293,6 +308,7 @@ def test_node_answers_frames_like_fsjax_infer(ros, tmp_path, capsys):
         cells = np.asarray(grid.data, np.int8).reshape(grid.info.height, grid.info.width)
         assert (cells == -1).any(), "unknown cells"
         assert ((cells >= 0) & (cells < 50)).any(), "free cells"
+        assert set(np.unique(cells)) <= {-1, 0, 100}, "Nav2 reads only 100 as lethal"
         occupied = np.argwhere(cells > 50)
         assert len(occupied), "occupied cells"
         res, ox, oy = grid.info.resolution, grid.info.origin.position.x, grid.info.origin.position.y
@@ -449,4 +465,4 @@ def test_rclpy_messages_carry_the_bag_content():
         assert live.header.stamp.nanosec == stored.header.stamp.nanosec
         assert live.header.frame_id == stored.header.frame_id
     grid = messages.build_message(cases[3], messages.rclpy_type, messages.rclpy_array)
-    assert list(grid.data) == [-1, 70, 40, 57, -1, -1]
+    assert list(grid.data) == [-1, 100, 0, 100, -1, -1]
