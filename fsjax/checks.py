@@ -62,3 +62,14 @@ def parse_positive(text: str, subject: str) -> float:
     if value is None or not _positive(value):
         raise _fail(subject, "a positive number", text)
     return value
+
+
+def parse_fraction(text: str, subject: str) -> float:
+    """``text`` (an option's string) as a ``float`` from 0 to 1."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not 0.0 <= value <= 1.0:
+        raise _fail(subject, "a number from 0 to 1", text)
+    return value

@@ -19,6 +19,11 @@
   walls and furniture in patches of the photographs in DIR (:mod:`fsjax.data.synthetic.photos`),
   the floor in half the scenes, or in a share ``photo_floor=P`` of them (0: walls and furniture
   only).
+* ``teacher:FRAMES?model=PATH.tflite&free=floor,rug&ignore=NAMES&min_confidence=0.6&val=0.1``
+  - frames without masks (a folder of images, a video file, or another spec's frames:
+  ``teacher:camvid:PATH?model=...``) labelled by a scene-parsing network
+  (:mod:`fsjax.data.teacher`). Its options follow the last ``?``, after the wrapped spec's own:
+  ``teacher:nyu:PATH?n=50?model=...``.
 
 Options follow a ``?`` as ``key=value`` pairs joined by ``&``. A new scheme is one entry in
 ``SCHEMES``: a function ``(location, options, split) -> Dataset`` and how its spec is written.
@@ -34,7 +39,7 @@ from fsjax.data import holdout
 from fsjax.data.camvid import load_camvid
 from fsjax.data.dataset import SPLITS, Dataset
 from fsjax.data.folder import load_folder, load_folder_by_size
-from fsjax.checks import parse_integer
+from fsjax.checks import parse_fraction, parse_integer
 from fsjax.errors import FsjaxError
 
 
@@ -138,12 +143,45 @@ def _photo_folder(folder: str | None) -> str | None:
     return resolved
 
 
+def _teacher(location: str, options: Mapping[str, str], split: str) -> Dataset:
+    # Imported here: the teacher's modules are needed only by this scheme.
+    from fsjax.data.teacher import load_teacher
+    from fsjax.data.teacher.classes import DEFAULT_FREE, DEFAULT_IGNORE
+
+    known = ("model", "free", "ignore", "min_confidence", "val", "labels")
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise FsjaxError(f"teacher: unknown option(s) {', '.join(unknown)}; known: "
+                         f"{', '.join(known)} (a wrapped spec's own options go before a second "
+                         f"'?': teacher:nyu:PATH?n=50?model=M.tflite)")
+    if not options.get("model"):
+        raise FsjaxError("teacher: needs option 'model=PATH.tflite' (a scene-parsing model, "
+                         "e.g. deeplabv3_mnv2_ade20k_int8.tflite)")
+    fractions = {key: parse_fraction(options[key], f"teacher: option '{key}'")
+                 for key in ("min_confidence", "val") if key in options}
+    if fractions.get("val") == 1.0:
+        raise FsjaxError("teacher: option 'val' must be below 1 (it leaves no train frames)")
+
+    def names(key: str, default: tuple[str, ...]) -> tuple[str, ...]:
+        return tuple(filter(None, options[key].split(","))) if key in options else default
+
+    return load_teacher(_required_path("teacher", location), split, options["model"],
+                        names("free", DEFAULT_FREE), names("ignore", DEFAULT_IGNORE),
+                        fractions.get("min_confidence"), fractions.get("val"),
+                        options.get("labels"))
+
+
 @dataclasses.dataclass(frozen=True)
 class Scheme:
-    """A kind of dataset spec: how to load it, and how it is written (for help and errors)."""
+    """A kind of dataset spec: how to load it, and how it is written (for help and errors).
+
+    ``wraps``: its location may be another spec with options of its own, so this scheme's
+    options are the ones after the last ``?`` (every other scheme's: after the first).
+    """
 
     load: Callable[[str, Mapping[str, str], str], Dataset]
     usage: str
+    wraps: bool = False
 
 
 SCHEMES: dict[str, Scheme] = {
@@ -151,6 +189,8 @@ SCHEMES: dict[str, Scheme] = {
     "camvid": Scheme(_camvid, "camvid:PATH[?free=3,4&holdout=P]"),
     "nyu": Scheme(_nyu, "nyu:PATH[?floor_mat=1&min_floor=0.05&n=50&unlabelled=ignore]"),
     "synthetic": Scheme(_synthetic, "synthetic[:?seed=S&n=N&width=W&height=H&blur=1&photos=DIR]"),
+    "teacher": Scheme(_teacher, "teacher:FRAMES?model=M.tflite[&free=floor,rug&ignore=C"
+                                "&min_confidence=0.6&val=0.1]", wraps=True),
 }
 
 
@@ -173,10 +213,17 @@ def load_dataset(spec: str, split: str = "train") -> Dataset:
     if split not in SPLITS:
         raise FsjaxError(f"dataset split {split!r} is not one of {', '.join(SPLITS)}")
     scheme, _, rest = spec.partition(":")
-    location, _, query = rest.partition("?")
     if scheme not in SCHEMES:
         raise FsjaxError(f"dataset {spec!r}: unknown kind {scheme!r}; known: {usage()}")
+    location, query = _location_and_query(rest, SCHEMES[scheme].wraps)
     return SCHEMES[scheme].load(location, _parse_options(spec, query), split)
+
+
+def _location_and_query(rest: str, wraps: bool) -> tuple[str, str]:
+    """A spec's part after ``scheme:`` split at its first ``?`` (at its last when the scheme
+    ``wraps`` another spec)."""
+    at = rest.rfind("?") if wraps else rest.find("?")
+    return (rest, "") if at < 0 else (rest[:at], rest[at + 1:])
 
 
 def load_dataset_by_size(spec: str, split: str = "test") -> list[Dataset]:

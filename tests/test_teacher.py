@@ -1,0 +1,214 @@
+"""The teacher spec: labels are the named classes of the network's own class map, low-confidence
+pixels are ignored, labels are cached on disk, and user mistakes are one FsjaxError line."""
+
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import require_module
+from fsjax.data.dataset import FREE, IGNORE, OBSTACLE
+from fsjax.data.spec import _location_and_query, load_dataset
+from fsjax.data.teacher import classes, network, split_frames
+from fsjax.errors import FsjaxError
+
+INT8 = "deeplabv3_mnv2_ade20k_int8.tflite"
+UINT8 = "deeplabv3_mnv2_ade20k_uint8.tflite"
+FRAME_SIZE = (144, 192)  # (H, W): not square, so the squash to 512x512 and back is exercised
+
+
+@pytest.fixture
+def litert():
+    return require_module("ai_edge_litert", "teacher")
+
+
+@pytest.fixture
+def frame_dir(assets_dir, tmp_path):
+    """Two 192x144 frames (a room with a cat, and its mirror image) in a folder."""
+    bgr = cv2.resize(cv2.imread(str(assets_dir / "cat.bmp")), FRAME_SIZE[::-1],
+                     interpolation=cv2.INTER_AREA)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.png"), bgr)
+    cv2.imwrite(str(folder / "b.png"), np.ascontiguousarray(bgr[:, ::-1]))
+    return folder
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    folder = tmp_path / "cache"
+    monkeypatch.setenv("FSJAX_CACHE", str(folder))
+    return folder
+
+
+def _argmax_at_frame(path, frame):
+    """The TFLite graph's own ArgMax output for an RGB frame, resized (nearest) to the frame."""
+    from ai_edge_litert.interpreter import Interpreter
+
+    interpreter = Interpreter(model_path=str(path))
+    interpreter.allocate_tensors()
+    (inp,), (out,) = interpreter.get_input_details(), interpreter.get_output_details()
+    square = cv2.resize(frame, tuple(inp["shape"][1:3][::-1]), interpolation=cv2.INTER_AREA)
+    scale, zero_point = inp["quantization"]
+    info = np.iinfo(inp["dtype"])
+    quantized = np.clip(np.round((square / 127.5 - 1.0) / scale + zero_point), info.min, info.max)
+    interpreter.set_tensor(inp["index"], quantized.astype(inp["dtype"])[None])
+    interpreter.invoke()
+    classes_512 = interpreter.get_tensor(out["index"])[0]
+    return cv2.resize(classes_512, frame.shape[1::-1], interpolation=cv2.INTER_NEAREST_EXACT)
+
+
+@pytest.mark.parametrize("filename", [INT8, UINT8])
+def test_labels_are_the_named_classes_of_the_graphs_argmax(assets_dir, frame_dir, cache, litert,
+                                                           filename):
+    spec = (f"teacher:{frame_dir}?model={assets_dir / filename}&free=floor,person"
+            f"&ignore=ceiling&min_confidence=0&val=0")
+    data = load_dataset(spec, "train")
+    assert data.names == ("a", "b") and data.frames.shape == (2, *FRAME_SIZE, 3)
+    for frame, labels in zip(data.frames, data.labels):
+        argmax = _argmax_at_frame(assets_dir / filename, frame)
+        expected = np.where(np.isin(argmax, [4, 13]), FREE, OBSTACLE)
+        expected[argmax == 6] = IGNORE
+        np.testing.assert_array_equal(labels, expected)
+        assert set(np.unique(labels)) == {OBSTACLE, FREE, IGNORE}  # the frame shows all three
+
+
+def test_label_logic_on_a_made_up_class_map():
+    names = ("other", "floor", "rug", "mirror")
+    table = classes.class_table(names, free=("floor", "2"), ignore=("Mirror",))
+    np.testing.assert_array_equal(table, [OBSTACLE, FREE, FREE, IGNORE])
+    class_map = np.array([[0, 1, 2, 3],
+                          [0, 1, 2, 3]])
+    # p(obstacle), p(free) per pixel; the second row is unsure of every label.
+    probabilities = np.array([[[0.9, 0.1], [0.2, 0.8], [0.3, 0.7], [0.0, 0.0]],
+                              [[0.5, 0.4], [0.5, 0.5], [0.1, 0.3], [0.9, 0.1]]], np.float32)
+    np.testing.assert_array_equal(classes.teacher_labels(class_map, probabilities, table, 0.6),
+                                  [[OBSTACLE, FREE, FREE, IGNORE], [IGNORE] * 4])
+    np.testing.assert_array_equal(classes.teacher_labels(class_map, probabilities, table, 0.0),
+                                  [[OBSTACLE, FREE, FREE, IGNORE]] * 2)
+    np.testing.assert_array_equal(classes.teacher_labels(class_map, None, table, 0.6),
+                                  [[OBSTACLE, FREE, FREE, IGNORE]] * 2)
+
+
+def test_label_probabilities_sum_the_softmax_over_each_labels_classes():
+    table = np.array([OBSTACLE, FREE, FREE, IGNORE], np.uint8)
+    logits = np.log(np.array([[0.1, 0.2, 0.3, 0.4], [0.25, 0.25, 0.25, 0.25]], np.float32)) + 3.0
+    np.testing.assert_allclose(classes.label_probabilities(logits, table),
+                               [[0.1, 0.5], [0.25, 0.5]], rtol=1e-6)
+
+
+@pytest.mark.parametrize("filename", [INT8, UINT8])
+def test_the_logits_before_argmax_are_read_and_agree_with_it(assets_dir, frame_dir, litert,
+                                                             filename):
+    teacher = network.open_teacher(network.read_model(assets_dir / filename))
+    assert teacher.graph.logits is not None and teacher.graph.classes == 32
+    frame = cv2.cvtColor(cv2.imread(str(frame_dir / "a.png")), cv2.COLOR_BGR2RGB)
+    class_map, logits = teacher.predict(frame)
+    assert logits.shape == (128, 128, 32)
+    # The logits, resampled to the frame along the graph's geometry, pick the graph's classes
+    # (ties between quantized logits aside).
+    resampled = np.concatenate([teacher.to_frame(np.ascontiguousarray(logits[..., i:i + 4]),
+                                                 FRAME_SIZE) for i in range(0, 32, 4)], -1)
+    assert (resampled.argmax(-1) == class_map).mean() > 0.97
+
+
+def test_low_confidence_pixels_of_the_real_model_are_ignored(assets_dir, frame_dir, cache,
+                                                             litert):
+    spec = f"teacher:{frame_dir}?model={assets_dir / INT8}&val=0&min_confidence="
+    every = load_dataset(spec + "0", "train").labels
+    sure = load_dataset(spec + "0.6", "train").labels
+    surest = load_dataset(spec + "0.95", "train").labels
+    kept = sure != IGNORE
+    np.testing.assert_array_equal(sure[kept], every[kept])  # kept labels are unchanged
+    assert (every == IGNORE).sum() == 0  # nothing ignored by default names at 0
+    assert 0 < (sure == IGNORE).sum() < (surest == IGNORE).sum() < sure.size
+
+
+def test_a_second_load_reads_the_cache_without_the_interpreter(assets_dir, frame_dir, cache,
+                                                               litert, monkeypatch):
+    spec = f"teacher:{frame_dir}?model={assets_dir / INT8}&val=0"
+    first = load_dataset(spec, "train")
+    assert len(list((cache / "teacher").rglob("*.png"))) == 2
+
+    def no_interpreter(*_):
+        raise AssertionError("the interpreter was built although every label is cached")
+
+    monkeypatch.setattr(network, "open_teacher", no_interpreter)
+    again = load_dataset(spec, "train")
+    np.testing.assert_array_equal(again.labels, first.labels)
+    with pytest.raises(AssertionError, match="interpreter was built"):  # another mapping
+        load_dataset(spec + "&free=floor", "train")
+
+
+def test_a_folder_splits_into_train_and_a_val_block_at_its_end(tmp_path):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i in range(5):
+        cv2.imwrite(str(folder / f"{i}.png"), np.full((32, 32, 3), 40 * i, np.uint8))
+    assert split_frames(str(folder), "train", 0.4)[1] == ("0", "1", "2")
+    assert split_frames(str(folder), "val", 0.4)[1] == ("3", "4")
+    assert split_frames(str(folder), "train", None)[1] == ("0", "1", "2", "3", "4")
+    with pytest.raises(FsjaxError, match="no test split"):
+        split_frames(str(folder), "test", 0.4)
+    with pytest.raises(FsjaxError, match=r"option 'val=0\.1': the val split .* is empty"):
+        split_frames(str(folder), "val", 0.1)
+
+
+def test_a_wrapped_spec_gives_its_frames_and_keeps_its_options(tmp_path):
+    for sub in ("images", "masks"):
+        (tmp_path / "data" / sub).mkdir(parents=True)
+    for name in ("x", "y"):
+        cv2.imwrite(str(tmp_path / "data" / "images" / f"{name}.png"), np.zeros((32, 40, 3), np.uint8))
+        cv2.imwrite(str(tmp_path / "data" / "masks" / f"{name}.png"), np.zeros((32, 40), np.uint8))
+    frames, names = split_frames(f"folder:{tmp_path / 'data'}", "val", None)
+    assert frames.shape == (2, 32, 40, 3) and names == ("x", "y")
+    with pytest.raises(FsjaxError, match="option 'val' is for a folder or a video"):
+        split_frames(f"folder:{tmp_path / 'data'}", "val", 0.1)
+    assert _location_and_query("nyu:/d?n=50?model=m.tflite", wraps=True) == ("nyu:/d?n=50",
+                                                                             "model=m.tflite")
+    assert _location_and_query("/frames", wraps=True) == ("/frames", "")
+    assert _location_and_query("/d?free=3?x", wraps=False) == ("/d", "free=3?x")
+
+
+def test_the_built_in_class_names_are_the_label_file(assets_dir):
+    assert classes.read_class_names(assets_dir / "ade20k_32_labels.txt") == classes.ADE20K_32
+
+
+@pytest.mark.parametrize("options, message", [
+    ("model=MISSING.tflite", r"^teacher: option 'model': '.*missing\.tflite' not found$"),
+    ("model=LABELS", r"^teacher: option 'model': '.*ade20k_32_labels\.txt': not a TensorFlow "
+                     r"Lite model"),
+    ("model=MODEL&free=flor", r"^teacher: option 'free': unknown class 'flor'; the teacher's "
+                              r"classes are 0 other, 1 wall,"),
+    ("model=MODEL&ignore=floor", r"^teacher: class 'floor' is in both 'free' and 'ignore'$"),
+    ("model=MODEL&min_confidence=1.5", r"^teacher: option 'min_confidence' must be a number "
+                                       r"from 0 to 1, got '1\.5'$"),
+    ("free=floor", r"^teacher: needs option 'model=PATH\.tflite'"),
+    ("model=MODEL&n=5", r"^teacher: unknown option\(s\) n; known: model,"),
+])
+def test_mistakes_are_one_line_naming_the_option(assets_dir, frame_dir, options, message):
+    options = (options.replace("MISSING", str(frame_dir / "missing"))
+               .replace("LABELS", str(assets_dir / "ade20k_32_labels.txt"))
+               .replace("MODEL", str(assets_dir / INT8)))
+    with pytest.raises(FsjaxError, match=message) as error:
+        load_dataset(f"teacher:{frame_dir}?{options}", "train")
+    assert "\n" not in str(error.value)
+
+
+def test_an_empty_or_missing_frame_source_is_one_line(assets_dir, tmp_path):
+    model = assets_dir / INT8
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FsjaxError, match=r"^teacher: frames: .*empty: no image files"):
+        load_dataset(f"teacher:{tmp_path / 'empty'}?model={model}", "train")
+    with pytest.raises(FsjaxError, match=r"^teacher: frames '.*nowhere': no such folder or "
+                                         r"video, nor a dataset spec"):
+        load_dataset(f"teacher:{tmp_path / 'nowhere'}?model={model}", "train")
+
+
+def test_a_missing_interpreter_names_the_install_line(assets_dir, frame_dir, cache, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ai_edge_litert.interpreter", None)  # import fails
+    with pytest.raises(FsjaxError, match=r"^teacher: option 'model': the teacher needs the TFLite "
+                                         r"interpreter ai-edge-litert: pip install "
+                                         r"\"fsjax\[teacher\]\""):
+        load_dataset(f"teacher:{frame_dir}?model={assets_dir / INT8}&val=0", "train")
