@@ -155,6 +155,17 @@ def test_a_folder_splits_into_train_and_a_val_block_at_its_end(tmp_path):
         split_frames(str(folder), "val", 0.1)
 
 
+def test_a_video_gives_its_frames_in_order(tmp_path):
+    path = tmp_path / "drive.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for i in range(4):
+        writer.write(np.full((48, 64, 3), 60 * i, np.uint8))
+    writer.release()
+    frames, names = split_frames(str(path), "val", 0.5)
+    assert names == ("frame_000002", "frame_000003") and frames.shape == (2, 48, 64, 3)
+    assert abs(int(frames[1].mean()) - 180) < 8  # the last frame, JPEG-compressed
+
+
 def test_a_wrapped_spec_gives_its_frames_and_keeps_its_options(tmp_path):
     for sub in ("images", "masks"):
         (tmp_path / "data" / sub).mkdir(parents=True)

@@ -1,0 +1,102 @@
+"""How often the teacher calls floor beyond a drop-off free: the ``teacher:`` spec's labels of
+the synthetic scenes against their exact masks, where the floor past a ledge, down a stair or in
+a hole is not free though it looks like floor::
+
+    python experiments/teacher_dropoffs.py --data "synthetic:?seed=0&n=32" \\
+        --model ../shared/assets/deeplabv3_mnv2_ade20k_int8.tflite
+
+Prints, for each ``min_confidence``: the share of pixels the teacher labels (the rest it
+ignores), its freespace IoU and false-free rate (obstacle pixels labelled free) on those, and
+the false-free rate on drop-off pixels: those whose first hit is a lower tread or a pit's
+bottom (a ledge's or stair's lower floor, a hole; :mod:`fsjax.data.synthetic`), and a pit's
+inner walls.
+
+``synthetic:?seed=0&n=32`` test split (32 frames at 480x360; drop-off pixels 7.56 %, in 26
+frames), free=floor,rug, labelled / IoU free / false free / false free on drop-offs:
+
+* int8 file: min_confidence 0: 1.000 / 0.476 / 0.095 / 0.513; 0.6: 0.929 / 0.451 / 0.077 /
+  0.476; 0.9: 0.692 / 0.494 / 0.033 / 0.406.
+* uint8 file: min_confidence 0: 1.000 / 0.502 / 0.073 / 0.376; 0.6: 0.937 / 0.487 / 0.046 /
+  0.254.
+
+The teacher calls a third to a half of the floor past a drop-off free, and confidence
+removes little of it: it sees floor, not the drop. Its labels teach obstacles and floor;
+drop-offs still need the synthetic scenes' exact labels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import SHARED  # noqa: E402
+
+from fsjax.data.dataset import FREE, IGNORE  # noqa: E402
+from fsjax.data.spec import load_dataset  # noqa: E402
+from fsjax.evaluate import confusion_matrix, metrics_from_confusion  # noqa: E402
+
+DEFAULT_MODEL = SHARED / "assets" / "deeplabv3_mnv2_ade20k_int8.tflite"
+
+
+def dropoff_pixels(spec: str, split: str, count: int) -> np.ndarray:
+    """``(N, H, W) bool``: the pixels of the spec's scenes that see past a drop-off."""
+    from fsjax.data.synthetic import LOWER_FLOOR, PIT_BOTTOM, PIT_WALL, render_batch, split_seed
+    from fsjax.data.spec import _parse_options
+
+    options = _parse_options(spec, spec.partition("?")[2])
+    seed = int(options.get("seed", 0))
+    width, height = int(options.get("width", 480)), int(options.get("height", 360))
+    surfaces = []
+    for start in range(0, count, 8):  # the batches load_synthetic renders
+        seeds = [split_seed(seed, split, i) for i in range(start, min(start + 8, count))]
+        frames, _, _ = render_batch(seeds, width, height, boundary=False,
+                                    fixed_camera=options.get("fixed_camera") == "1")
+        surfaces.append(np.asarray(frames.surface))
+    surface = np.concatenate(surfaces)
+    return np.isin(surface, (LOWER_FLOOR, PIT_BOTTOM, PIT_WALL))
+
+
+def scores(truth: np.ndarray, teacher: np.ndarray, dropoff: np.ndarray) -> dict:
+    """The teacher's labels against the true ones (module docstring)."""
+    kept = teacher != IGNORE
+    matrix = confusion_matrix(np.where(kept, teacher, 0), np.where(kept, truth, IGNORE))
+    metrics = metrics_from_confusion(matrix)
+    on_drop = dropoff & kept
+    return {"labelled": float(kept.mean()), "iou_free": metrics["iou_free"],
+            "false_free": metrics["false_free"],
+            "false_free_dropoff": float((teacher[on_drop] == FREE).mean()) if on_drop.any() else 0.0,
+            "dropoff_pixels": int(dropoff.sum()), "dropoff_labelled": int(on_drop.sum())}
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", default="synthetic:?seed=0&n=32", help="a synthetic spec")
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--model", default=str(DEFAULT_MODEL))
+    parser.add_argument("--free", default="floor,rug")
+    parser.add_argument("--min-confidence", type=float, nargs="+", default=[0.0, 0.6, 0.9])
+    args = parser.parse_args(argv)
+
+    truth = load_dataset(args.data, args.split)
+    dropoff = dropoff_pixels(args.data, args.split, len(truth))
+    print(f"{args.data} [{args.split}]: {len(truth)} frames; drop-off pixels "
+          f"{dropoff.mean():.2%}, in {int(dropoff.any(axis=(1, 2)).sum())} frames; "
+          f"teacher {Path(args.model).name}, free={args.free}")
+    for threshold in args.min_confidence:
+        teacher = load_dataset(f"teacher:{args.data}?model={args.model}&free={args.free}"
+                               f"&min_confidence={threshold:g}", args.split)
+        assert teacher.names == truth.names
+        result = scores(truth.labels, teacher.labels, dropoff)
+        print(f"min_confidence={threshold:g}: labelled {result['labelled']:.3f}  "
+              f"IoU free {result['iou_free']:.3f}  false free {result['false_free']:.3f}  "
+              f"false free on drop-offs {result['false_free_dropoff']:.3f} "
+              f"({result['dropoff_labelled']} of {result['dropoff_pixels']} drop-off pixels "
+              f"labelled)")
+
+
+if __name__ == "__main__":
+    main()
