@@ -94,7 +94,7 @@ class Teacher:
       input_size: ``(S, S)``, the graph's input size.
     """
 
-    def __init__(self, model: "ModelFile", interpreter):
+    def __init__(self, model: ModelFile, interpreter):
         self.model = model
         self.graph = graph = model.graph
         self._interpreter = interpreter
