@@ -11,17 +11,7 @@ the false-free rate on drop-off pixels: those whose first hit is a lower tread o
 bottom (a ledge's or stair's lower floor, a hole; :mod:`fsjax.data.synthetic`), and a pit's
 inner walls.
 
-``synthetic:?seed=0&n=32`` test split (32 frames at 480x360; drop-off pixels 7.56 %, in 26
-frames), free=floor,rug, labelled / IoU free / false free / false free on drop-offs:
-
-* int8 file: min_confidence 0: 1.000 / 0.476 / 0.095 / 0.513; 0.6: 0.929 / 0.451 / 0.077 /
-  0.476; 0.9: 0.692 / 0.494 / 0.033 / 0.406.
-* uint8 file: min_confidence 0: 1.000 / 0.502 / 0.073 / 0.376; 0.6: 0.937 / 0.487 / 0.046 /
-  0.254.
-
-The teacher calls a third to a half of the floor past a drop-off free, and confidence
-removes little of it: it sees floor, not the drop. Its labels teach obstacles and floor;
-drop-offs still need the synthetic scenes' exact labels.
+The measurement and its reading: experiments/RESULTS.md, section ``teacher_dropoffs``.
 """
 
 from __future__ import annotations
