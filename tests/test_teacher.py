@@ -9,7 +9,7 @@ import pytest
 
 from conftest import require_module
 from fsjax.data.dataset import FREE, IGNORE, OBSTACLE
-from fsjax.data.spec import _location_and_query, load_dataset
+from fsjax.data.spec import SCHEMES, _location_and_query, load_dataset
 from fsjax.data.teacher import classes, network, split_frames
 from fsjax.errors import FsjaxError
 
@@ -176,10 +176,11 @@ def test_a_wrapped_spec_gives_its_frames_and_keeps_its_options(tmp_path):
     assert frames.shape == (2, 32, 40, 3) and names == ("x", "y")
     with pytest.raises(FsjaxError, match="option 'val' is for a folder or a video"):
         split_frames(f"folder:{tmp_path / 'data'}", "val", 0.1)
-    assert _location_and_query("nyu:/d?n=50?model=m.tflite", wraps=True) == ("nyu:/d?n=50",
-                                                                             "model=m.tflite")
-    assert _location_and_query("/frames", wraps=True) == ("/frames", "")
-    assert _location_and_query("/d?free=3?x", wraps=False) == ("/d", "free=3?x")
+    teacher, camvid = SCHEMES["teacher"], SCHEMES["camvid"]
+    assert _location_and_query("nyu:/d?n=50?model=m.tflite", teacher) == ("nyu:/d?n=50",
+                                                                          "model=m.tflite")
+    assert _location_and_query("/frames", teacher) == ("/frames", "")
+    assert _location_and_query("/d?free=3?x", camvid) == ("/d", "free=3?x")
 
 
 def test_the_built_in_class_names_are_the_label_file(assets_dir):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 
 OBSTACLE = 0  # not free: obstacles, drop-offs, anything the robot must not drive onto
@@ -51,3 +52,18 @@ class Dataset:
     def frame_size(self) -> tuple[int, int]:
         """``(H, W)`` of every frame."""
         return self.frames.shape[1], self.frames.shape[2]
+
+
+def resized(dataset: Dataset, height: int, width: int) -> Dataset:
+    """``dataset`` with every frame at ``height`` x ``width``: frames by area averaging, labels
+    by nearest neighbour (a label is never blended into a value it does not have). The same
+    dataset when it is that size already."""
+    if dataset.frame_size == (height, width):
+        return dataset
+    frames = np.stack([cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA)
+                       for f in dataset.frames])
+    labels = np.stack([cv2.resize(l, (width, height), interpolation=cv2.INTER_NEAREST)
+                       for l in dataset.labels])
+    for array in (frames, labels):
+        array.setflags(write=False)
+    return dataclasses.replace(dataset, frames=frames, labels=labels)

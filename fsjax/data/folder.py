@@ -13,10 +13,9 @@ import sys
 from pathlib import Path
 from typing import Optional
 
-import cv2
 import numpy as np
 
-from fsjax.data.dataset import Dataset
+from fsjax.data.dataset import Dataset, resized
 from fsjax.data.decode import decode_pairs, decode_pairs_by_size
 from fsjax.data.files import pair_by_stem, raise_if_problems, relative_to
 
@@ -53,14 +52,12 @@ def _resized_to_common_size(groups: list[Dataset], pairs, root: Path, split: str
     if len(groups) == 1:
         return dataclasses.replace(groups[0], source=f"folder:{root} [{split}]")
     common = max(groups, key=lambda group: len(group.names))
-    height, width = common.frames.shape[1:3]
+    height, width = common.frame_size
     by_name = {}
     for group in groups:
-        for frame, label, name in zip(group.frames, group.labels, group.names):
-            if frame.shape[:2] != (height, width):
-                frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
-                label = cv2.resize(label, (width, height), interpolation=cv2.INTER_NEAREST)
-            by_name[name] = (frame, label)
+        group = resized(group, height, width)
+        by_name.update({name: (frame, label)
+                        for frame, label, name in zip(group.frames, group.labels, group.names)})
     names = tuple(pair.name for pair in pairs)
     frames = np.stack([by_name[name][0] for name in names])
     labels = np.stack([by_name[name][1] for name in names])

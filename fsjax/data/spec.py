@@ -171,17 +171,25 @@ def _teacher(location: str, options: Mapping[str, str], split: str) -> Dataset:
                         options.get("labels"))
 
 
+def _mix(location: str, split: str) -> Dataset:
+    from fsjax.data.mix import load_mix
+    return load_mix(location, split, load_dataset)
+
+
 @dataclasses.dataclass(frozen=True)
 class Scheme:
     """A kind of dataset spec: how to load it, and how it is written (for help and errors).
 
     ``wraps``: its location may be another spec with options of its own, so this scheme's
     options are the ones after the last ``?`` (every other scheme's: after the first).
+    ``whole``: its location is the whole rest of the spec (specs with options of their own),
+    and it has no options.
     """
 
     load: Callable[[str, Mapping[str, str], str], Dataset]
     usage: str
     wraps: bool = False
+    whole: bool = False
 
 
 SCHEMES: dict[str, Scheme] = {
@@ -191,6 +199,8 @@ SCHEMES: dict[str, Scheme] = {
     "synthetic": Scheme(_synthetic, "synthetic[:?seed=S&n=N&width=W&height=H&blur=1&photos=DIR]"),
     "teacher": Scheme(_teacher, "teacher:FRAMES?model=M.tflite[&free=floor,rug&ignore=C"
                                 "&min_confidence=0.6&val=0.1]", wraps=True),
+    "mix": Scheme(lambda location, options, split: _mix(location, split), "mix:SPEC|SPEC[|...]",
+                  whole=True),
 }
 
 
@@ -215,14 +225,16 @@ def load_dataset(spec: str, split: str = "train") -> Dataset:
     scheme, _, rest = spec.partition(":")
     if scheme not in SCHEMES:
         raise FsjaxError(f"dataset {spec!r}: unknown kind {scheme!r}; known: {usage()}")
-    location, query = _location_and_query(rest, SCHEMES[scheme].wraps)
+    location, query = _location_and_query(rest, SCHEMES[scheme])
     return SCHEMES[scheme].load(location, _parse_options(spec, query), split)
 
 
-def _location_and_query(rest: str, wraps: bool) -> tuple[str, str]:
+def _location_and_query(rest: str, scheme: Scheme) -> tuple[str, str]:
     """A spec's part after ``scheme:`` split at its first ``?`` (at its last when the scheme
-    ``wraps`` another spec)."""
-    at = rest.rfind("?") if wraps else rest.find("?")
+    ``wraps`` another spec; not at all for a ``whole`` one)."""
+    if scheme.whole:
+        return rest, ""
+    at = rest.rfind("?") if scheme.wraps else rest.find("?")
     return (rest, "") if at < 0 else (rest[:at], rest[at + 1:])
 
 
