@@ -262,14 +262,18 @@ MAP_OCCUPIED_THRESH = 0.55
 OCCUPIED, FREE, UNKNOWN = 100, 0, -1
 
 
-def occupancy_values(logodds) -> np.ndarray:
+def occupancy_values(logodds, free_thresh: float = MAP_FREE_THRESH,
+                     occupied_thresh: float = MAP_OCCUPIED_THRESH) -> np.ndarray:
     """ROS ``OccupancyGrid.data`` of a grid: ``(H, W) int8``, map_server's trinary rule on
-    ``p = sigmoid(logodds)``: 100 where ``p > MAP_OCCUPIED_THRESH``, 0 where
-    ``p < MAP_FREE_THRESH``, -1 elsewhere (never seen: log-odds exactly 0)."""
+    ``p = sigmoid(logodds)``: 100 where ``p > occupied_thresh``, 0 where ``p < free_thresh``,
+    -1 elsewhere (never seen: log-odds exactly 0, so ``free_thresh < 0.5 < occupied_thresh``)."""
+    if not 0.0 < free_thresh < 0.5 < occupied_thresh < 1.0:
+        raise FsjaxError(f"occupancy_values: need 0 < free_thresh < 0.5 < occupied_thresh < 1 "
+                         f"(unseen cells stay unknown), got {free_thresh!r}, {occupied_thresh!r}")
     p = 1.0 / (1.0 + np.exp(-np.asarray(logodds, np.float64)))
     # Cells between the thresholds (seen too little, or both ways) are unknown, never free.
-    values = np.where(p > MAP_OCCUPIED_THRESH, OCCUPIED,
-                      np.where(p < MAP_FREE_THRESH, FREE, UNKNOWN))
+    values = np.where(p > occupied_thresh, OCCUPIED,
+                      np.where(p < free_thresh, FREE, UNKNOWN))
     return values.astype(np.int8)
 
 

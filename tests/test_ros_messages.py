@@ -1,14 +1,21 @@
 """fsjax.ros.messages: LaserScan binning, message building (rosbags and rclpy style), rosbag2
-bags that rosbags' Reader and AnyReader open; fsjax.ros.decode: Image / CameraInfo decoding."""
+bags that rosbags' Reader and AnyReader open; fsjax.ros.decode: Image / CompressedImage /
+CameraInfo decoding; fsjax.ros.params: the parameter table, its checks, the params YAML and the
+launch file; fsjax.ros.tf: the mounting from a transform."""
 
 import array
+import ast
 import dataclasses
 import math
+import tomllib
+from pathlib import Path
 from types import SimpleNamespace
 
+import cv2
 import jax
 import numpy as np
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
@@ -16,7 +23,8 @@ from rosbags.typesys import Stores, get_typestore
 from fsjax import geometry, grid as grid_lib
 from fsjax.config import CameraConfig
 from fsjax.errors import FsjaxError
-from fsjax.ros import decode
+from fsjax.cli import build_parser
+from fsjax.ros import decode, params, tf
 from fsjax.ros import messages as m
 
 RNG = np.random.default_rng(0)
@@ -464,3 +472,206 @@ def test_a_turning_robot_puts_a_fixed_obstacle_in_one_world_cell():
     assert pose_at([], np.zeros((0, 3)), 0) is None
     between = pose_at([0, 10], [[0, 0, 3.0], [2, 0, -3.1]], 5)  # the short way, through pi
     assert between == pytest.approx((1.0, 0.0, 3.0 + (2 * math.pi - 6.1) / 2), abs=1e-6)
+
+
+# ----------------------------------------------------------------------------- parameters
+
+ROS_DIR = Path(__file__).resolve().parents[1] / "fsjax" / "ros"
+
+
+def test_params_yaml_is_the_table_with_its_defaults():
+    """The packaged params file names every parameter with the table's default and kind (and
+    is what `python -m fsjax.ros.params` writes)."""
+    text = (ROS_DIR / "params.yaml").read_text()
+    loaded = yaml.safe_load(text)
+    assert list(loaded) == ["/**"]
+    values = loaded["/**"]["ros__parameters"]
+    assert list(values) == [p.name for p in params.TABLE]
+    for p in params.TABLE:
+        assert type(values[p.name]) is p.kind, p.name
+        assert values[p.name] == p.default, p.name
+        assert params.convert(p, values[p.name]) == p.default  # every default passes its check
+    assert text == params.yaml_text()
+
+
+def ros2_parser():
+    parser = build_parser()
+    action = next(a for a in parser._subparsers._group_actions if "ros2" in a.choices)
+    return action.choices["ros2"]
+
+
+def test_every_ros2_flag_is_a_parameter_defaulting_to_unset():
+    parser = ros2_parser()
+    flags = {s for a in parser._actions for s in a.option_strings if s.startswith("--")}
+    flags -= {"--help"}
+    assert flags == {p.flag for p in params.TABLE} | set(params.NOT_PARAMETERS)
+    args = parser.parse_args([])
+    assert params.flag_values(args) == {}  # unset flags leave the ROS value or the default
+    given = parser.parse_args(["--points", "16", "--pitch-deg", "25", "--compressed",
+                               "--runtime", "onnxruntime", "--height", "360"])
+    assert params.flag_values(given) == {"points": 16, "pitch_deg": 25.0, "compressed": True,
+                                         "runtime": "onnxruntime", "image_height": 360}
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--pitch-deg", "120"], "must be in [-90, 90], got 120.0"),
+    (["--points", "0"], "must be at least 1, got 0"),
+    (["--free-thresh", "0.5"], "unseen cells (p = 0.5) must stay unknown"),
+    (["--border", "diagonal"], "must be one of 'vertical', 'polar', 'contour'"),
+    (["--height-m", "high"], "must be a number, got 'high'"),
+])
+def test_a_wrong_flag_exits_2_with_the_parameters_rule(flags, message, capsys):
+    with pytest.raises(SystemExit) as stop:
+        build_parser().parse_args(["ros2", *flags])
+    assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_parameter_updates_are_converted_and_checked():
+    start = {p.name: p.default for p in params.TABLE}
+    new = params.update(start, {"pitch_deg": 25, "points": 16, "border": "vertical"})
+    assert new["pitch_deg"] == 25.0 and type(new["pitch_deg"]) is float  # YAML's 25 is an int
+    assert new["points"] == 16 and start["points"] == params.BY_NAME["points"].default
+    assert params.update(new, {"points": 1})["points"] == 1  # vertical: one column is fine
+    wrong = [({"points": 1}, "parameter 'points': must be at least 2 with border 'polar'"),
+             ({"points": 16.5}, "parameter 'points': must be an integer, got 16.5"),
+             ({"height_m": True}, "parameter 'height_m': must be a number, got True"),
+             ({"height_m": -0.2}, "parameter 'height_m': must be a finite number > 0"),
+             ({"max_range_m": math.inf}, "parameter 'max_range_m': must be a finite number"),
+             ({"occupied_thresh": 0.5}, "parameter 'occupied_thresh': must be in (0.5, 1)"),
+             ({"frame_id": ""}, "parameter 'frame_id': must be a non-empty string"),
+             ({"overlay": 1}, "parameter 'overlay': must be true or false, got 1"),
+             ({"checkpoint": "runs/x"}, "parameter 'checkpoint': read at start only"),
+             ({"pitch": 3.0}, "parameter 'pitch': not a parameter of fsjax ros2")]
+    for changes, message in wrong:
+        with pytest.raises(FsjaxError) as error:
+            params.update(start, changes)
+        assert message in str(error.value), changes
+
+
+def test_occupancy_thresholds_keep_unseen_cells_unknown():
+    logodds = np.array([[0.0, -0.3, 0.3, -2.0, 2.0]], np.float32)  # p 0.5, .43, .57, .12, .88
+    np.testing.assert_array_equal(grid_lib.occupancy_values(logodds), [[-1, 0, 100, 0, 100]])
+    np.testing.assert_array_equal(grid_lib.occupancy_values(logodds, 0.25, 0.75),
+                                  [[-1, -1, -1, 0, 100]])
+    for free, occupied in ((0.5, 0.6), (0.4, 0.5), (0.6, 0.4)):
+        with pytest.raises(FsjaxError, match="unseen cells stay unknown"):
+            grid_lib.occupancy_values(logodds, free, occupied)
+
+
+def test_launch_file_starts_fsjax_ros2_with_the_packaged_params_file():
+    """ros2 launch is not installed here: the file is checked as Python, for the executable,
+    the params file it names and the launch API it calls."""
+    path = ROS_DIR / "fsjax.launch.py"
+    tree = ast.parse(path.read_text())
+    imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+    assert imported == {"pathlib", "launch", "launch.actions", "launch.substitutions"}
+    assigned = {target.id: node.value for node in tree.body if isinstance(node, ast.Assign)
+                for target in node.targets}
+    assert ast.literal_eval(assigned["EXECUTABLE"]) == ["fsjax", "ros2"]
+    scripts = tomllib.loads((ROS_DIR.parents[1] / "pyproject.toml").read_text())
+    assert scripts["project"]["scripts"]["fsjax"] == "fsjax.cli:main"
+    assert ast.unparse(assigned["PARAMS_FILE"]) == "Path(__file__).with_name('params.yaml')"
+    assert (ROS_DIR / "params.yaml").is_file()
+    functions = {node.name for node in tree.body if isinstance(node, ast.FunctionDef)}
+    assert "generate_launch_description" in functions
+    source = ast.unparse(tree)
+    assert "'--ros-args', '--params-file', LaunchConfiguration('params_file')" in source
+    assert "DeclareLaunchArgument('params_file'" in source
+
+
+def test_compile_cache_describes_hits():
+    from fsjax import compile_cache
+
+    assert compile_cache.describe((3, 1), (7, 5)) == "from cache: yes (4 of 4 programs)"
+    assert compile_cache.describe((0, 0), (4, 0)) == "from cache: no (0 of 4 programs)"
+    assert compile_cache.describe((0, 0), (4, 1)).startswith("from cache: partly")
+    assert compile_cache.describe((2, 2), (2, 2)).startswith("from cache: yes (all programs")
+    assert compile_cache.describe((0, 0), (0, 0), enabled=False).startswith("from cache: no")
+
+
+# ----------------------------------------------------------------------------- TF
+
+
+def quaternion_of(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (Shepperd's method, the largest diagonal term)."""
+    r = np.asarray(rotation, np.float64)
+    w = math.sqrt(max(0.0, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    x = math.copysign(math.sqrt(max(0.0, 1 + r[0, 0] - r[1, 1] - r[2, 2])) / 2, r[2, 1] - r[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1 - r[0, 0] + r[1, 1] - r[2, 2])) / 2, r[0, 2] - r[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1 - r[0, 0] - r[1, 1] + r[2, 2])) / 2, r[1, 0] - r[0, 1])
+    return x, y, z, w
+
+
+def test_mounting_from_a_hand_made_transform():
+    # A level camera looking forward: optical z = base x, optical x = base -y, optical y = base
+    # -z; the quaternion of that rotation is (-0.5, 0.5, -0.5, 0.5).
+    mounting = tf.mounting_from_transform((0.12, -0.03, 0.31), (-0.5, 0.5, -0.5, 0.5))
+    expected = {"height_m": 0.31, "pitch_deg": 0.0, "roll_deg": 0.0, "yaw_deg": 0.0,
+                "x_m": 0.12, "y_m": -0.03}
+    assert mounting.keys() == expected.keys()
+    for name, value in expected.items():
+        assert mounting[name] == pytest.approx(value, abs=1e-9), name
+
+
+@pytest.mark.parametrize("mounting", [
+    dict(height_m=0.5, pitch_deg=20.0, roll_deg=0.0, yaw_deg=0.0, x_m=0.0, y_m=0.0),
+    dict(height_m=1.2, pitch_deg=35.0, roll_deg=-4.0, yaw_deg=30.0, x_m=0.25, y_m=-0.1),
+    dict(height_m=0.3, pitch_deg=-10.0, roll_deg=170.0, yaw_deg=-120.0, x_m=-0.4, y_m=0.2),
+    dict(height_m=2.0, pitch_deg=90.0, roll_deg=15.0, yaw_deg=0.0, x_m=0.0, y_m=0.0),
+])
+def test_mounting_from_transform_inverts_geometry_mounting(mounting):
+    transform = np.asarray(geometry.mounting_transform(**mounting), np.float64)
+    got = tf.mounting_from_transform(transform[:3, 3], quaternion_of(transform[:3, :3]))
+    for name, value in mounting.items():
+        assert got[name] == pytest.approx(value, abs=1e-3), name
+    again = np.asarray(geometry.mounting_transform(**got), np.float64)
+    np.testing.assert_allclose(again, transform, atol=1e-5)
+
+
+def test_quaternion_without_rotation_is_refused():
+    with pytest.raises(ValueError, match="no rotation"):
+        tf.quaternion_matrix(0.0, 0.0, 0.0, 0.0)
+
+
+# ----------------------------------------------------------------------------- CompressedImage
+
+
+def compressed(data: bytes, fmt: str):
+    return SimpleNamespace(format=fmt, data=array.array("B", data))
+
+
+def test_compressed_png_and_jpeg_decode_to_rgb():
+    rgb = RNG.integers(0, 256, (12, 16, 3), dtype=np.uint8)
+    rgb[:, :8] = (200, 30, 10)  # a red half: a channel swap would show
+    bgr = np.ascontiguousarray(rgb[..., ::-1])
+    png = cv2.imencode(".png", bgr)[1].tobytes()
+    for fmt in ("png", "bgr8; png compressed bgr8", "rgb8; png compressed bgr8", ""):
+        np.testing.assert_array_equal(decode.compressed_to_rgb(compressed(png, fmt)), rgb, fmt)
+    # "compressed rgb8": the publisher handed OpenCV the RGB array as it was.
+    as_is = cv2.imencode(".png", rgb)[1].tobytes()
+    np.testing.assert_array_equal(
+        decode.compressed_to_rgb(compressed(as_is, "rgb8; png compressed rgb8")), rgb)
+    jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()
+    got = decode.compressed_to_rgb(compressed(jpeg, "rgb8; jpeg compressed bgr8"))
+    assert got.shape == rgb.shape and got.dtype == np.uint8
+    assert got[:, :6].mean(axis=(0, 1))[0] > 150 > got[:, :6].mean(axis=(0, 1))[2]  # still red
+    grey = rgb[..., 0]
+    np.testing.assert_array_equal(decode.compressed_to_rgb(compressed(
+        cv2.imencode(".png", grey)[1].tobytes(), "mono8; png compressed mono8")),
+        np.repeat(grey[..., None], 3, axis=2))
+    wide = (grey.astype(np.uint16) * 257)
+    np.testing.assert_array_equal(decode.compressed_to_rgb(compressed(
+        cv2.imencode(".png", wide)[1].tobytes(), "16UC1; png compressed 16UC1")),
+        np.repeat(grey[..., None], 3, axis=2))
+
+
+@pytest.mark.parametrize("data, fmt, message", [
+    (b"\xff\xd8 not really a jpeg", "jpeg", "field 'data' (20 bytes) does not decode as jpeg"),
+    (b"", "png", "field 'data' is empty"),
+    (b"\x00" * 10, "16UC1; compressedDepth png", "format '16UC1; compressedDepth png' is not"),
+    (b"\x00" * 10, "tiff", "format 'tiff' is not supported"),
+])
+def test_bad_compressed_images_name_the_field(data, fmt, message):
+    with pytest.raises(FsjaxError) as error:
+        decode.compressed_to_rgb(compressed(data, fmt))
+    assert message in str(error.value)

@@ -21,6 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import yaml
 
 from fsjax import calibration, geometry
 from fsjax.cli import main
@@ -97,7 +98,14 @@ class CameraSide:
         self.rclpy, self.Image, self.CameraInfo = rclpy, Image, CameraInfo
         self.node = rclpy.create_node("fsjax_test_camera")
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        from sensor_msgs.msg import CompressedImage
+
+        self.CompressedImage = CompressedImage
         self.image_pub = self.node.create_publisher(Image, "/test_camera/image", reliable)
+        self.compressed_pub = self.node.create_publisher(
+            CompressedImage, "/test_camera/image/compressed", reliable)
+        self._parameter_clients = {}
+        self.raw_answers = {}  # scene k -> the points the first node answered for it (raw Image)
         self.info_pub = self.node.create_publisher(CameraInfo, "/test_camera/camera_info",
                                                    reliable)
         self.received = {"points": {}, "scan": {}, "freespace": {}, "grid": {}}
@@ -142,6 +150,39 @@ class CameraSide:
         msg.data = array.array("B", pixels.tobytes())  # bytes would be checked per element
         return msg
 
+    def compressed_message(self, rgb, stamp_ns, fmt="png"):
+        """``rgb`` as image_transport's compressed publisher sends it (encoded from BGR)."""
+        codec = ".png" if "png" in fmt else ".jpg"
+        msg = self.CompressedImage()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+        msg.header.frame_id = "camera_optical"
+        msg.format = fmt
+        msg.data = array.array("B", cv2.imencode(codec, rgb[..., ::-1])[1].tobytes())
+        return msg
+
+    def set_parameters(self, process, node_name="fsjax", **values):
+        """``ros2 param set`` through the node's SetParameters service: name -> its result."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        client = self._parameter_clients.get(node_name)
+        if client is None:
+            client = self._parameter_clients[node_name] = self.node.create_client(
+                SetParameters, f"/{node_name}/set_parameters")
+        self.spin_until(client.service_is_ready, 60, "the set_parameters service", process)
+        future = client.call_async(SetParameters.Request(parameters=[
+            Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]))
+        self.spin_until(future.done, 60, "the set_parameters answer", process)
+        return dict(zip(values, future.result().results))
+
+    def answer(self, msg, process, what="the answer"):
+        """Send ``msg`` (its stamp new) and return the node's messages for it."""
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        (self.compressed_pub if isinstance(msg, self.CompressedImage) else self.image_pub
+         ).publish(msg)
+        self.spin_until(lambda: self.answered(stamp), 120, what, process)
+        return {name: by_stamp[stamp] for name, by_stamp in self.received.items()}
+
     def spin(self, seconds):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -164,17 +205,24 @@ class CameraSide:
 
 
 class NodeProcess:
-    """`fsjax ros2` in a subprocess, its log (stderr) in a file."""
+    """`fsjax ros2` in a subprocess, its log (stderr) in a file. Without a checkpoint the
+    flags are left to the params file in ``ros_args``."""
 
-    def __init__(self, checkpoint_dir, log: Path, *extra):
+    def __init__(self, checkpoint_dir, log: Path, *extra, ros_args=(), env=None):
         self.log = log
-        command = [sys.executable, "-m", "fsjax.cli", "ros2", "--checkpoint", str(checkpoint_dir),
-                   "--points", str(POINTS), "--stats-period", "1", "--camera-info-wait", "60",
-                   *extra, "--ros-args", "-r", "image:=/test_camera/image",
+        flags = [] if checkpoint_dir is None else [
+            "--checkpoint", str(checkpoint_dir), "--points", str(POINTS), "--stats-period", "1",
+            "--camera-info-wait", "60"]
+        command = [sys.executable, "-m", "fsjax.cli", "ros2", *flags, *extra, "--ros-args",
+                   *ros_args, "-r", "image:=/test_camera/image",
                    "-r", "camera_info:=/test_camera/camera_info"]
         self.stream = open(log, "w")
+        self.env = dict(os.environ if env is None else env)
         self.process = subprocess.Popen(command, stdout=self.stream, stderr=subprocess.STDOUT,
-                                        cwd=ROOT, env=os.environ.copy())
+                                        cwd=ROOT, env=self.env)
+
+    def compile_lines(self) -> list[str]:
+        return [line for line in self.text().splitlines() if "pipeline compiled for" in line]
 
     def text(self) -> str:
         return self.log.read_text()
@@ -210,7 +258,12 @@ def ros(checkpoint_dir, tmp_path_factory):
     rclpy.init(context=context, domain_id=domain)
     rclpy_in_context = _ContextRclpy(rclpy, context)
     camera = CameraSide(rclpy_in_context)
-    node = NodeProcess(checkpoint_dir, tmp_path_factory.mktemp("node") / "node.log")
+    # The node's own compilation cache ($FSJAX_CACHE/jax), new and empty: a second node start
+    # then finds its programs there (test_params_file_compressed_input_and_the_compile_cache).
+    env = {key: value for key, value in os.environ.items()
+           if key != "JAX_COMPILATION_CACHE_DIR"}
+    env["FSJAX_CACHE"] = str(tmp_path_factory.mktemp("fsjax-cache"))
+    node = NodeProcess(checkpoint_dir, tmp_path_factory.mktemp("node") / "node.log", env=env)
     try:
         camera.spin_until(lambda: camera.image_pub.get_subscription_count() > 0, 600,
                           "the node to subscribe (ready)", node.process)
@@ -315,7 +368,11 @@ def test_node_answers_frames_like_fsjax_infer(ros, tmp_path, capsys):
         point_cells = np.floor((got[:, [1, 0]] - [oy, ox]) / res)  # (row, col) of each point
         gap = np.abs(occupied[:, None, :] - point_cells[None]).max(axis=2).min(axis=1)
         assert gap.max() <= 1, f"frame {k}: an occupied cell {gap.max()} cells from every point"
+        camera.raw_answers[k] = got
     assert total >= FRAMES * 4
+    # The first compile, for camera_info's camera, found nothing in the new cache.
+    first = node.compile_lines()[0]
+    assert f"compiled for {WIDTH}x{HEIGHT}" in first and "(from cache: no" in first, first
 
 
 def ros_checkpoint(node):
@@ -389,6 +446,53 @@ def _with(msg, **fields):
     return msg
 
 
+def test_parameters_change_live_and_wrong_values_are_refused_with_the_reason(ros):
+    camera, node = ros
+    frame = scene(5)
+    image = lambda: camera.image_message(frame, time.time_ns())  # noqa: E731
+    before = camera.answer(image(), node.process, "the answer before")
+    assert len(before["scan"].ranges) == POINTS
+    results = camera.set_parameters(node.process, points=16, frame_id="base_footprint")
+    assert all(r.successful for r in results.values()), results
+    # Recompiled on the worker for 16 points; the next frame has them, in the new frame.
+    after = camera.answer(image(), node.process, "the answer with 16 points")
+    assert len(after["scan"].ranges) == 16
+    assert {after[name].header.frame_id for name in ("points", "scan", "grid")} == \
+        {"base_footprint"}
+    assert len(cloud_points(after["points"])) > 0
+    # Twice as high: the same pixels' rays meet the floor twice as far out (x_m = y_m = 0).
+    assert camera.set_parameters(node.process, height_m=1.0)["height_m"].successful
+    higher = camera.answer(image(), node.process, "the answer at 1 m")
+    np.testing.assert_allclose(cloud_points(higher["points"]), 2 * cloud_points(after["points"]),
+                               rtol=1e-4, atol=1e-4)
+    wrong = {"points": (0, "parameter 'points': must be at least 1, got 0"),
+             "border": ("diagonal", "parameter 'border': must be one of"),
+             "pitch_deg": (120.0, "parameter 'pitch_deg': must be in [-90, 90], got 120.0"),
+             "free_thresh": (0.6, "parameter 'free_thresh': must be in (0, 0.5): unseen cells"),
+             "height_m": ("high", "parameter 'height_m': must be a number, got 'high'"),
+             "checkpoint": ("/tmp", "read-only parameter: checkpoint")}
+    for name, (value, reason) in wrong.items():
+        result = camera.set_parameters(node.process, **{name: value})[name]
+        assert not result.successful and reason in result.reason, (name, result.reason)
+    # Checked together with the mounting: looking 60 deg up, no pixel sees the floor.
+    up = camera.set_parameters(node.process, pitch_deg=-60.0)["pitch_deg"]
+    assert not up.successful and "parameter pitch_deg: no ground is visible" in up.reason, \
+        up.reason
+    assert "rejected: parameter 'points': must be at least 1" in node.text()
+    unchanged = camera.answer(image(), node.process, "the answer after the refusals")
+    np.testing.assert_allclose(cloud_points(unchanged["points"]),
+                               cloud_points(higher["points"]), atol=1e-5)
+    assert len(unchanged["scan"].ranges) == 16
+    restored = camera.set_parameters(node.process, points=POINTS, frame_id="base_link",
+                                     height_m=0.5)
+    assert all(r.successful for r in restored.values()), restored
+    again = camera.answer(image(), node.process, "the answer with the parameters restored")
+    np.testing.assert_allclose(cloud_points(again["points"]), cloud_points(before["points"]),
+                               atol=1e-5)
+    assert again["points"].header.frame_id == "base_link"
+    assert node.process.poll() is None
+
+
 def test_a_flood_is_dropped_not_queued(ros):
     camera, node = ros
     camera.spin_until(lambda: node.totals() is not None, 30, "a stats line", node.process)
@@ -425,6 +529,55 @@ def test_node_stops_cleanly_on_sigterm(ros):
     _, node = ros
     assert node.stop() == 0
     assert "stopped; " in node.text()
+    assert "Traceback" not in node.text()
+
+
+def test_params_file_compressed_input_and_the_compile_cache(ros, checkpoint_dir, tmp_path):
+    """A second node (the first has stopped), configured only by a copy of the packaged params
+    file: CompressedImage in, its programs from the first node's compilation cache."""
+    camera, first = ros
+    assert first.process.poll() is not None, "runs after test_node_stops_cleanly_on_sigterm"
+    settings = yaml.safe_load((ROOT / "fsjax" / "ros" / "params.yaml").read_text())
+    values = settings["/**"]["ros__parameters"]
+    values.update(checkpoint=str(checkpoint_dir), points=POINTS, stats_period_s=1.0,
+                  camera_info_wait_s=60.0, compressed=True, frame_id="yaml_base")
+    params_file = tmp_path / "fsjax.yaml"
+    params_file.write_text(yaml.safe_dump(settings))
+    node = NodeProcess(None, tmp_path / "node.log", ros_args=["--params-file", str(params_file)],
+                       env=first.env)
+    try:
+        camera.spin_until(lambda: camera.compressed_pub.get_subscription_count() > 0, 600,
+                          "the node to subscribe to image/compressed", node.process)
+        compiled = node.compile_lines()[0]
+        assert f"compiled for {WIDTH}x{HEIGHT}" in compiled and "(from cache: yes" in compiled, \
+            compiled
+        for k in range(3):  # PNG is lossless: the raw image's answer
+            got = camera.answer(camera.compressed_message(scene(k), time.time_ns()),
+                                node.process, f"the answer to compressed frame {k}")
+            assert got["points"].header.frame_id == "yaml_base"
+            np.testing.assert_allclose(cloud_points(got["points"]), camera.raw_answers[k],
+                                       atol=1e-4, err_msg=f"frame {k}")
+        jpeg = camera.answer(camera.compressed_message(scene(0), time.time_ns(),
+                                                       "rgb8; jpeg compressed bgr8"),
+                             node.process, "the answer to a jpeg frame")
+        assert len(jpeg["scan"].ranges) == POINTS
+        for fmt, data, message in (("jpeg", b"\xff\xd8 not a jpeg", "does not decode as jpeg"),
+                                   ("16UC1; compressedDepth png", b"\x00" * 8,
+                                    "format '16UC1; compressedDepth png' is not supported")):
+            bad = camera.CompressedImage(format=fmt, data=array.array("B", data))
+            stamp = time.time_ns()
+            bad.header.stamp.sec, bad.header.stamp.nanosec = divmod(stamp, 10**9)
+            camera.compressed_pub.publish(bad)
+            camera.spin_until(lambda: message in node.text(), 60, f"the log of {fmt}",
+                              node.process)
+            assert stamp not in camera.received["points"]
+        after = camera.answer(camera.compressed_message(scene(1), time.time_ns()), node.process,
+                              "a good frame after the bad ones")
+        np.testing.assert_allclose(cloud_points(after["points"]), camera.raw_answers[1],
+                                   atol=1e-4)
+        assert "mounting: from the parameters" in node.text()  # no tf2_ros here
+    finally:
+        assert node.stop() == 0
     assert "Traceback" not in node.text()
 
 

@@ -1,5 +1,6 @@
-"""Incoming ROS messages -> what the pipeline takes: ``sensor_msgs/Image`` -> an RGB frame,
-``sensor_msgs/CameraInfo`` -> a :class:`~fsjax.config.CameraConfig`.
+"""Incoming ROS messages -> what the pipeline takes: ``sensor_msgs/Image`` and
+``sensor_msgs/CompressedImage`` -> an RGB frame, ``sensor_msgs/CameraInfo`` -> a
+:class:`~fsjax.config.CameraConfig`.
 
 Both read only the message's fields (an rclpy message, a rosbags one or any object with the
 same attributes) and raise :class:`~fsjax.errors.FsjaxError` with one line naming the field
@@ -56,13 +57,57 @@ def image_to_rgb(msg: Any) -> np.ndarray:
     rows = data[:step * height].reshape(height, step)[:, :row_bytes]
     if depth == 2:
         dtype = ">u2" if msg.is_bigendian else "<u2"
-        wide = np.ascontiguousarray(rows).view(dtype).reshape(height, width)
-        grey = np.round(wide.astype(np.float32) * (255.0 / 65535.0)).astype(np.uint8)
-        return np.repeat(grey[..., None], 3, axis=2)
+        return _grey16_to_rgb(np.ascontiguousarray(rows).view(dtype).reshape(height, width))
     pixels = rows.reshape(height, width, channels)
     if order is None:
         return np.repeat(pixels, 3, axis=2)
     return np.ascontiguousarray(pixels[..., list(order)])
+
+
+def _grey16_to_rgb(wide: np.ndarray) -> np.ndarray:
+    grey = np.round(wide.astype(np.float32) * (255.0 / 65535.0)).astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
+COMPRESSED_CODECS = ("jpeg", "jpg", "png")
+
+
+def compressed_to_rgb(msg: Any) -> np.ndarray:
+    """A ``sensor_msgs/CompressedImage`` (jpeg or png) as an ``(H, W, 3) uint8`` RGB frame.
+
+    ``format`` as image_transport writes it: ``"jpeg"``, ``"png"``, or ``"<encoding>; <codec>
+    compressed <encoding>"`` (``"rgb8; jpeg compressed bgr8"``); empty: the data decides. The
+    bytes decode to BGR unless the format says ``compressed rgb...`` (the publisher encoded an
+    RGB array as is). Grey images go to three channels, 16-bit ones scaled as mono16. Depth
+    (``compressedDepth``) is not an image the network reads.
+    """
+    import cv2
+
+    text = str(msg.format).strip().lower()
+    codec = next((c for c in COMPRESSED_CODECS if c in text.replace(";", " ").split()), None)
+    if "compresseddepth" in text or (text and codec is None):
+        raise FsjaxError(f"compressed image: format {msg.format!r} is not supported (use jpeg "
+                         f"or png, e.g. 'jpeg' or 'rgb8; jpeg compressed bgr8')")
+    data = np.frombuffer(bytes(msg.data), np.uint8)
+    if data.size == 0:
+        raise FsjaxError("compressed image: field 'data' is empty")
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise FsjaxError(f"compressed image: field 'data' ({data.size} bytes) does not decode "
+                         f"as {codec or 'jpeg or png'}")
+    if image.dtype == np.uint16:
+        if image.ndim == 3:
+            image = cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY if image.shape[2] == 4
+                                 else cv2.COLOR_BGR2GRAY)
+        return _grey16_to_rgb(image)
+    if image.dtype != np.uint8:
+        raise FsjaxError(f"compressed image: decodes to {image.dtype} pixels, not 8 or 16 bit")
+    if image.ndim == 2:
+        return np.repeat(image[..., None], 3, axis=2)
+    in_rgb = "compressed rgb" in text
+    if image.shape[2] == 4:
+        return np.ascontiguousarray(image[..., :3] if in_rgb else image[..., 2::-1])
+    return np.ascontiguousarray(image if in_rgb else image[..., ::-1])
 
 
 def camera_from_info(msg: Any, **mounting: Any) -> CameraConfig:

@@ -312,11 +312,12 @@ def _pose(x: float, y: float) -> RosMessage:
     return RosMessage("geometry_msgs/msg/Pose", {"position": point, "orientation": quaternion})
 
 
-def grid_message(logodds, grid_spec: GridSpec, stamp_ns: int, frame_id: str) -> RosMessage:
+def grid_message(logodds, grid_spec: GridSpec, stamp_ns: int, frame_id: str,
+                 thresholds: tuple[float, float] | None = None) -> RosMessage:
     """``nav_msgs/msg/OccupancyGrid`` of a log-odds grid (:mod:`fsjax.grid`): cells 100
-    occupied, 0 free, -1 unknown (:func:`fsjax.grid.occupancy_values`), row-major from the cell
-    at ``grid_spec.origin_xy``."""
-    values = occupancy_values(logodds)
+    occupied, 0 free, -1 unknown (:func:`fsjax.grid.occupancy_values`, at ``thresholds`` =
+    (free, occupied) when given), row-major from the cell at ``grid_spec.origin_xy``."""
+    values = occupancy_values(logodds, *(thresholds or ()))
     if values.shape != (grid_spec.height_cells, grid_spec.width_cells):
         raise FsjaxError(f"OccupancyGrid: grid has shape {values.shape}, the grid spec "
                          f"{(grid_spec.height_cells, grid_spec.width_cells)}")

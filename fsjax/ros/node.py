@@ -6,16 +6,21 @@ arrived while it was busy are dropped and counted, never queued), decodes it, ru
 :class:`~fsjax.ros.processor.FrameProcessor` and publishes. Bad input (see
 :mod:`fsjax.ros.decode`) is logged, rate-limited, and the frame skipped.
 
+Parameters (:mod:`fsjax.ros.params`): ``ros2 param set`` is checked in the executor's callback
+(a wrong value is refused with its reason) and applied by the worker before its next frame,
+recompiling there when the compiled programs depend on it; frames arriving meanwhile are
+dropped as usual. While idle the worker compiles ahead for a new camera_info or mounting.
+
 Imports rclpy: import this module only after :func:`fsjax.ros.require_rclpy`.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import re
 import signal
-import sys
 import threading
 import time
 from collections import deque
@@ -24,21 +29,20 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-from fsjax import calibration, checkpoint, geometry, runtime
+from fsjax import calibration, checkpoint, compile_cache, geometry, runtime
 from fsjax.config import CameraConfig
 from fsjax.errors import FsjaxError
-from fsjax.ros import decode, messages
+from fsjax.ros import decode, messages, params, tf
 from fsjax.ros.poses import PoseBuffer
 from fsjax.ros.processor import FrameProcessor
 
-# ROS parameters (name, type) that take their defaults from the flags / calibration file.
-MOUNTING_PARAMETERS = ("height_m", "pitch_deg", "roll_deg", "yaw_deg", "x_m", "y_m",
-                       "max_range_m")
 OUTPUTS = {"points": "sensor_msgs/msg/PointCloud2", "scan": "sensor_msgs/msg/LaserScan",
            "freespace": "sensor_msgs/msg/Image", "grid": "nav_msgs/msg/OccupancyGrid",
            "overlay": "sensor_msgs/msg/Image"}
@@ -53,18 +57,26 @@ class Ros2Publisher:
     Args:
       node: the rclpy node.
       topics: output name -> (message type, topic), e.g. ``{"points":
-        ("sensor_msgs/msg/PointCloud2", "~/points")}``.
+        ("sensor_msgs/msg/PointCloud2", "~/points")}``; each publisher is made by
+        :meth:`ensure` or its first :meth:`publish` (a parameter can turn an output on).
       qos_depth: reliable publishers of this depth (best-effort subscribers such as Nav2's
         obstacle layer match them too).
     """
 
     def __init__(self, node: Node, topics: dict[str, tuple[str, str]], qos_depth: int = 10):
-        qos = QoSProfile(depth=qos_depth, reliability=ReliabilityPolicy.RELIABLE)
-        self._publishers = {name: node.create_publisher(messages.rclpy_type(msgtype), topic, qos)
-                            for name, (msgtype, topic) in topics.items()}
+        self._node, self._topics = node, topics
+        self._qos = QoSProfile(depth=qos_depth, reliability=ReliabilityPolicy.RELIABLE)
+        self._publishers = {}
+
+    def ensure(self, name: str):
+        if name not in self._publishers:
+            msgtype, topic = self._topics[name]
+            self._publishers[name] = self._node.create_publisher(
+                messages.rclpy_type(msgtype), topic, self._qos)
+        return self._publishers[name]
 
     def publish(self, name: str, message: messages.RosMessage) -> None:
-        self._publishers[name].publish(
+        self.ensure(name).publish(
             messages.build_message(message, messages.rclpy_type, messages.rclpy_array))
 
 
@@ -148,90 +160,140 @@ class Stats:
 
 
 class FreespaceNode(Node):
-    """The fsjax node (see module doc). Built by :func:`run` from the parsed flags."""
+    """The fsjax node (see module doc). Built by :func:`main` from the parsed flags."""
 
-    def __init__(self, args, model_config, variables, base_camera: CameraConfig, network=None):
+    def __init__(self, args, cache_on: bool = False):
         super().__init__(args.node_name)
         self.problems = RateLimitedLog(self.get_logger())
         self.stats = Stats()
         self.slot = LatestSlot()
         self._stop = threading.Event()
-        self._fallback = "the --camera file" if args.camera else "the default camera"
-        self.base_camera = self._with_parameters(args, base_camera)
-        p = self._parameter
-        self.processor = FrameProcessor(
-            model_config, variables, args.border, args.points, p("blur_scale"),
-            frame_id=self.base_camera.frame_id, overlay=args.overlay, fuse=bool(args.odom),
-            grid_resolution_m=p("grid_resolution_m"), grid_size_m=p("grid_size_m"),
-            blur_reference=p("blur_reference"), network=network)
+        self._cache_on = cache_on
+        self._lock = threading.Lock()
+        self._pending = None          # accepted settings the worker has not applied yet
+        self.settings = self._declare_parameters(args)  # what the worker runs with
+        self._accepted = self.settings                  # the newest accepted settings
+        s = self.settings
+        self._fallback = "the --camera file" if s["camera"] else "the default camera"
+        if not s["checkpoint"]:
+            raise FsjaxError("parameter 'checkpoint' (--checkpoint) is empty: give a "
+                             "`fsjax train --out` folder")
+        model_config, variables, meta = checkpoint.load_for_inference(Path(s["checkpoint"]))
+        predictor = runtime.predictor_from_args(
+            runtime_arguments(s), model_config, variables, meta, log=self.get_logger().info)
+        geometry.check_ground_visible(self._mounted(self.base_camera, s), where="parameters")
+        self.processor = FrameProcessor(model_config, variables, fuse=bool(s["odom"]),
+                                        network=predictor.apply, **processor_options(s))
         self.info_camera: CameraConfig | None = None
         self.pose, self.odom_frame = None, None
         self.poses = PoseBuffer()
-        outputs = {name: (msgtype, f"~/{name}") for name, msgtype in OUTPUTS.items()
-                   if name != "overlay" or args.overlay}
-        if args.border != "polar":
-            outputs.pop("scan")
-        self.publisher = Ros2Publisher(self, outputs)
-        qos = (QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE) if args.reliable
+        self._frame_size = None
+        self._tf_buffer, self._tf_frames = self._start_tf(s)
+        self.publisher = Ros2Publisher(self, {name: (msgtype, f"~/{name}")
+                                              for name, msgtype in OUTPUTS.items()})
+        outputs = [name for name in OUTPUTS if self._publishes(name, s)]
+        for name in outputs:
+            self.publisher.ensure(name)
+        qos = (QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE) if s["reliable"]
                else qos_profile_sensor_data)
-        if not args.no_camera_info:
-            self.create_subscription(CameraInfo, args.camera_info_topic, self._on_info, qos)
-            self._wait_for(lambda: self.info_camera is not None, args.camera_info_wait,
-                           f"no camera_info on {self.resolve_topic_name(args.camera_info_topic)}"
-                           f" after {args.camera_info_wait:g} s")
-        if args.odom:
-            self.create_subscription(Odometry, args.odom, self._on_odom, qos)
-            self._wait_for(lambda: self.pose is not None, args.camera_info_wait,
-                           f"no odometry on {self.resolve_topic_name(args.odom)} after "
-                           f"{args.camera_info_wait:g} s", fallback="no grid")
+        if not s["no_camera_info"]:
+            self.create_subscription(CameraInfo, s["camera_info_topic"], self._on_info, qos)
+            self._wait_for(lambda: self.info_camera is not None, s["camera_info_wait_s"],
+                           f"no camera_info on {self.resolve_topic_name(s['camera_info_topic'])}"
+                           f" after {s['camera_info_wait_s']:g} s")
+        if s["odom"]:
+            self.create_subscription(Odometry, s["odom"], self._on_odom, qos)
+            self._wait_for(lambda: self.pose is not None, s["camera_info_wait_s"],
+                           f"no odometry on {self.resolve_topic_name(s['odom'])} after "
+                           f"{s['camera_info_wait_s']:g} s", fallback="no grid")
             if self.pose is not None:  # the fused grid is centred on the first pose
                 self.processor.fused_grid_for(*self.pose[:2])
-        camera = self.info_camera or self.base_camera
-        tic = time.perf_counter()
-        self.processor.prepare(camera)  # warm-up: compile before the first frame arrives
-        self.get_logger().info(f"pipeline compiled for {camera.width}x{camera.height} in "
-                               f"{time.perf_counter() - tic:.1f} s")
-        view = self.processor.compiled.scan_view
-        if view is not None:
-            self.get_logger().info(
-                f"scan: {math.degrees(view.angle_min):.1f} to {math.degrees(view.angle_max):.1f}"
-                f" deg, the floor seen from {view.nearest_m:.2f} m; set the costmap's "
-                f"raytrace_min_range to at least {view.near_m:.2f} m so that it clears only seen "
-                f"floor")
+        self._prepare(self._target_camera())  # compile before the first frame arrives
         self.worker = threading.Thread(target=self._work, name="fsjax-worker", daemon=True)
         self.worker.start()
-        self.create_subscription(Image, args.image_topic, self._on_image, qos)
-        self.create_timer(p("stats_period_s"), self._report)
-        self.get_logger().info(f"ready: {self.resolve_topic_name(args.image_topic)} -> "
-                               f"{', '.join(self.resolve_topic_name(t) for _, t in outputs.values())}")
+        image_topic = self.resolve_topic_name(s["image_topic"])
+        if s["compressed"]:  # image_transport's name for it: the raw topic + /compressed
+            image_topic += "/compressed"
+        self.create_subscription(CompressedImage if s["compressed"] else Image, image_topic,
+                                 self._on_image, qos)
+        self._timer = self.create_timer(s["stats_period_s"], self._report)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(f"ready: {image_topic} -> " + ", ".join(
+            self.resolve_topic_name(f"~/{name}") for name in outputs))
 
     # ------------------------------------------------------------------ parameters
 
-    def _with_parameters(self, args, camera: CameraConfig) -> CameraConfig:
-        """Declare the ROS parameters (defaults: flags, else the calibration file / defaults)
-        and return the camera with the mounting they set."""
-        defaults = {name: float(getattr(camera, name)) for name in MOUNTING_PARAMETERS}
-        defaults.update(frame_id=camera.frame_id, blur_scale=float(args.blur_scale),
-                        blur_reference=float(args.blur_reference),
-                        grid_resolution_m=float(args.grid_resolution_m),
-                        grid_size_m=float(args.grid_size_m),
-                        stats_period_s=float(args.stats_period))
-        for name, value in defaults.items():
-            self.declare_parameter(name, value)
-        mounting = {name: self._parameter(name) for name in MOUNTING_PARAMETERS}
-        if camera.camera_to_base:
-            mounting = {"max_range_m": mounting["max_range_m"]}
-        camera = dataclasses.replace(camera, frame_id=self._parameter("frame_id"), **mounting)
-        geometry.check_ground_visible(camera, where="ROS parameters")
-        return camera
+    def _declare_parameters(self, args) -> dict:
+        """Declare every parameter of :data:`fsjax.ros.params.TABLE` and return their values,
+        checked: a flag given on the command line, else ROS's (-p, --params-file), else the
+        ``--camera`` file's mounting, else the table's default. Sets ``self.base_camera``."""
+        flags = params.flag_values(args)
+        values = {}
 
-    def _parameter(self, name: str):
-        return self.get_parameter(name).value
+        def declare(p: params.Parameter, default) -> None:
+            given = p.name in flags
+            descriptor = ParameterDescriptor(
+                description=p.help + ("" if p.live else " (read at start)"),
+                read_only=not p.live, dynamic_typing=True)
+            value = self.declare_parameter(p.name, flags[p.name] if given else default,
+                                           descriptor, ignore_override=given).value
+            values[p.name] = params.convert(p, value)
 
-    def _mounting(self) -> dict:
+        for p in params.TABLE:
+            if not p.from_camera:
+                declare(p, p.default)
+        camera = _base_camera(values, flags)
+        for p in params.TABLE:
+            if p.from_camera:
+                declare(p, getattr(camera, p.name))
+        params.check_together(values)
+        self.base_camera = camera
+        return values
+
+    def _on_set_parameters(self, changed) -> SetParametersResult:
+        """``ros2 param set``: check the change alone and with the rest; the worker applies it
+        before its next frame (recompiling there when it must)."""
+        changes = {p.name: p.value for p in changed}
+        try:
+            new = params.update(self._accepted, changes)
+            moved = sorted(set(changes) & set(params.MOUNTING))
+            if moved:
+                geometry.check_ground_visible(self._mounted(self.base_camera, new),
+                                              where=f"parameter {', '.join(moved)}")
+        except FsjaxError as error:
+            self.get_logger().warning(f"rejected: {error}")
+            return SetParametersResult(successful=False, reason=str(error))
+        if new["stats_period_s"] != self._accepted["stats_period_s"]:
+            self._timer.cancel()
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(new["stats_period_s"], self._report)
+        self._accepted = new
+        with self._lock:
+            self._pending = new
+        self.get_logger().info("parameters set: " + ", ".join(
+            f"{name}={new[name]!r}" for name in changes))
+        return SetParametersResult(successful=True)
+
+    def _apply_pending(self) -> None:
+        with self._lock:
+            new, self._pending = self._pending, None
+        if new is not None:
+            self.settings = new
+            self.processor.reconfigure(**processor_options(new))
+
+    def _mounted(self, camera: CameraConfig, settings: dict) -> CameraConfig:
+        """``camera`` with the mounting parameters (only max_range_m with a full
+        camera_to_base transform, which replaces the rest)."""
+        names = ("max_range_m",) if camera.camera_to_base else params.MOUNTING
+        mounting = {name: settings[name] for name in names}
+        if all(getattr(camera, name) == value for name, value in mounting.items()):
+            return camera
+        return dataclasses.replace(camera, **mounting)
+
+    def _info_fields(self) -> dict:
         c = self.base_camera
-        names = MOUNTING_PARAMETERS + ("frame_id", "camera_to_base")
-        return {name: getattr(c, name) for name in names}
+        return {name: getattr(c, name) for name in params.MOUNTING + ("frame_id",
+                                                                      "camera_to_base")}
 
     def _wait_for(self, done, seconds: float, message: str, fallback: str = "") -> None:
         deadline = time.monotonic() + seconds
@@ -241,14 +303,65 @@ class FreespaceNode(Node):
             self.get_logger().warning(f"{message}; using {fallback or self._fallback} until "
                                       f"it arrives")
 
+    def _publishes(self, name: str, settings: dict) -> bool:
+        if name == "scan":
+            return settings["border"] == "polar"
+        return name != "overlay" or settings["overlay"]
+
+    # ------------------------------------------------------------------ TF
+
+    def _start_tf(self, settings: dict):
+        """A tf2 buffer and listener where tf2_ros imports, else None (one log line either
+        way); and the set of camera frames already looked up."""
+        if settings["no_camera_info"]:
+            self.get_logger().info("mounting: from the parameters (TF needs camera_info's "
+                                   "frame_id)")
+            return None, set()
+        if not tf.tf2_available():
+            self.get_logger().info("mounting: from the parameters height_m, pitch_deg, roll_deg, "
+                                   "yaw_deg, x_m, y_m (tf2_ros is not importable: no sourced "
+                                   "ROS 2 install)")
+            return None, set()
+        import tf2_ros
+
+        buffer = tf2_ros.Buffer()
+        self._tf_listener = tf2_ros.TransformListener(buffer, self)
+        self.get_logger().info(f"mounting: from TF, {settings['frame_id']} <- camera_info's "
+                               f"frame_id, once it is known (the parameters until then)")
+        return buffer, set()
+
+    def _mounting_from_tf(self, camera_frame: str) -> None:
+        """Look up ``frame_id <- camera_frame`` once and set the mounting parameters from it
+        (through the same checks as ros2 param set)."""
+        if self._tf_buffer is None or not camera_frame or camera_frame in self._tf_frames:
+            return
+        base = self._accepted["frame_id"]
+        try:
+            mounting = tf.lookup_mounting(self._tf_buffer, base, camera_frame)
+        except Exception as error:  # tf2's lookup errors: not yet available, or no such frame
+            self.problems.warn(f"mounting: no TF {base} <- {camera_frame} yet "
+                               f"({type(error).__name__}); using the parameters")
+            return
+        self._tf_frames.add(camera_frame)
+        result = self.set_parameters([Parameter(name, value=float(value))
+                                      for name, value in mounting.items()])
+        problems = [r.reason for r in result if not r.successful]
+        text = ", ".join(f"{name}={value:.3f}" for name, value in mounting.items())
+        if problems:
+            self.get_logger().warning(f"mounting: TF {base} <- {camera_frame} gives {text}, "
+                                      f"not used: {problems[0]}")
+        else:
+            self.get_logger().info(f"mounting: from TF {base} <- {camera_frame}: {text}")
+
     # ------------------------------------------------------------------ callbacks
 
     def _on_info(self, msg) -> None:
         try:
-            camera = decode.camera_from_info(msg, **self._mounting())
+            camera = decode.camera_from_info(msg, **self._info_fields())
         except FsjaxError as error:
             self.problems.warn(str(error) + "; keeping the previous calibration")
             return
+        self._mounting_from_tf(msg.header.frame_id)
         if camera != self.info_camera:
             self.info_camera = camera
 
@@ -273,33 +386,81 @@ class FreespaceNode(Node):
     # ------------------------------------------------------------------ worker
 
     def _camera_for(self, width: int, height: int) -> CameraConfig:
-        return decode.camera_for_frame(self.info_camera or self.base_camera, width, height)
+        camera = self._mounted(self.info_camera or self.base_camera, self.settings)
+        return decode.camera_for_frame(camera, width, height)
+
+    def _target_camera(self) -> CameraConfig:
+        """The camera the next frame will most likely need: camera_info's (else the fallback)
+        at the size of the last frame (else its own)."""
+        camera = self._mounted(self.info_camera or self.base_camera, self.settings)
+        return camera if self._frame_size is None else \
+            decode.camera_for_frame(camera, *self._frame_size)
+
+    def _prepare(self, camera: CameraConfig) -> None:
+        """Compile for ``camera`` unless done, with one log line: how long, from the cache?"""
+        if self.processor.is_prepared(camera):
+            return
+        before, tic = compile_cache.counts(), time.perf_counter()
+        self.processor.prepare(camera)
+        self.get_logger().info(
+            f"pipeline compiled for {camera.width}x{camera.height} in "
+            f"{time.perf_counter() - tic:.1f} s "
+            f"({compile_cache.describe(before, compile_cache.counts(), self._cache_on)})")
+        view = self.processor.compiled.scan_view
+        if view is not None:
+            self.get_logger().info(
+                f"scan: {math.degrees(view.angle_min):.1f} to {math.degrees(view.angle_max):.1f}"
+                f" deg, the floor seen from {view.nearest_m:.2f} m; set the costmap's "
+                f"raytrace_min_range to at least {view.near_m:.2f} m so that it clears only seen "
+                f"floor")
+
+    def _prepare_ahead(self) -> None:
+        """Idle: compile for a new camera_info (or mounting, or parameters) now, not when the
+        next frame comes."""
+        if self.processor.fuse:
+            if self.pose is None:
+                return
+            self.processor.fused_grid_for(*self.pose[:2])
+        try:
+            camera = self._target_camera()
+        except FsjaxError:  # frames of another aspect ratio: reported when a frame comes
+            return
+        self._prepare(camera)
 
     def _work(self) -> None:
         while not self._stop.is_set():
             msg = self.slot.take(timeout=0.1)
-            if msg is None:
-                continue
+            self._apply_pending()  # after the wait: a frame sent after a set sees it
             try:
-                self._handle(msg)
+                if msg is None:
+                    self._prepare_ahead()
+                else:
+                    self._handle(msg)
             except FsjaxError as error:
+                if msg is None:
+                    self.problems.warn(f"compiling ahead: {error}")
+                    continue
                 self.stats.rejected += 1
                 self.problems.warn(f"frame {decode.stamp_ns(msg.header)}: {error}; skipped")
             except Exception as error:  # a bug: log it and keep the node alive
                 self.stats.rejected += 1
-                self.get_logger().error(f"frame {decode.stamp_ns(msg.header)}: "
-                                        f"{type(error).__name__}: {error}")
+                where = "compiling ahead" if msg is None else \
+                    f"frame {decode.stamp_ns(msg.header)}"
+                self.get_logger().error(f"{where}: {type(error).__name__}: {error}")
 
     def _handle(self, msg) -> None:
         stamp = decode.stamp_ns(msg.header)
-        frame = decode.image_to_rgb(msg)
+        frame = (decode.compressed_to_rgb(msg) if self.settings["compressed"]
+                 else decode.image_to_rgb(msg))
         camera = self._camera_for(frame.shape[1], frame.shape[0])
+        self._frame_size = (frame.shape[1], frame.shape[0])
         pose, grid_frame = (0.0, 0.0, 0.0), None
         if self.processor.fuse:
             if self.pose is None:
                 raise FsjaxError("no odometry received yet; the fused grid needs a pose")
             self.processor.fused_grid_for(*self.pose[:2])
             pose, grid_frame = self._pose_at(stamp), self.odom_frame
+        self._prepare(camera)
         result = self.processor.process(frame, stamp, camera, msg.header.frame_id or "camera",
                                         pose, grid_frame)
         if result.dropped_points:
@@ -333,14 +494,32 @@ class FreespaceNode(Node):
         self.worker.join(timeout=10)
 
 
-def _base_camera(args) -> CameraConfig:
-    """The camera before any camera_info: --camera YAML (with the mounting flags) or the
-    default camera for --width x --height."""
-    mounting = {name: getattr(args, name) for name in MOUNTING_PARAMETERS + ("frame_id",)
-                if getattr(args, name, None) is not None}
-    if args.camera:
-        return calibration.load_camera_yaml(args.camera, **mounting)
-    return CameraConfig.default_for(args.width, args.height, **mounting)
+# FrameProcessor option <- parameter (the processor's own names).
+PROCESSOR_OPTIONS = {"method": "border", "n_points": "points", "blur_scale": "blur_scale",
+                     "frame_id": "frame_id", "overlay": "overlay",
+                     "grid_resolution_m": "grid_resolution_m", "grid_size_m": "grid_size_m",
+                     "blur_reference": "blur_reference"}
+
+
+def processor_options(settings: dict) -> dict:
+    options = {option: settings[name] for option, name in PROCESSOR_OPTIONS.items()}
+    options["thresholds"] = (settings["free_thresh"], settings["occupied_thresh"])
+    return options
+
+
+def runtime_arguments(settings: dict) -> argparse.Namespace:
+    """The parameters as :func:`fsjax.runtime.predictor_from_args` reads flags (empty: unset)."""
+    return argparse.Namespace(**{name: settings[name] or None for name in (
+        "checkpoint", "runtime", "precision", "calibration", "export_cache", "runtime_threads")})
+
+
+def _base_camera(values: dict, flags: dict) -> CameraConfig:
+    """The camera before any camera_info: the --camera YAML (with the mounting flags given) or
+    the default camera for image_width x image_height."""
+    mounting = {name: flags[name] for name in params.MOUNTING + ("frame_id",) if name in flags}
+    if values["camera"]:
+        return calibration.load_camera_yaml(values["camera"], **mounting)
+    return CameraConfig.default_for(values["image_width"], values["image_height"], **mounting)
 
 
 def _interrupt(*_) -> None:
@@ -350,15 +529,12 @@ def _interrupt(*_) -> None:
 
 def main(args) -> int:
     """Run the node until Ctrl-C / SIGTERM (see :func:`fsjax.ros.run`)."""
-    model_config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
-    predictor = runtime.predictor_from_args(args, model_config, variables, meta,
-                                            log=lambda line: print(f"fsjax: {line}", file=sys.stderr))
-    base_camera = _base_camera(args)
+    cache = compile_cache.enable()  # before anything compiles: JAX decides once per process
     rclpy.init(args=["fsjax", "--ros-args", *args.ros_args] if args.ros_args else None)
     signal.signal(signal.SIGTERM, _interrupt)
     node = None
     try:
-        node = FreespaceNode(args, model_config, variables, base_camera, predictor.apply)
+        node = FreespaceNode(args, cache_on=cache is not None)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok():  # a timeout, so that Python's signal handlers run when idle too

@@ -55,27 +55,51 @@ class FrameProcessor:
       blur_reference: blur factor of a frame that counts fully in the fused grid.
       network: where the network runs (a :class:`fsjax.runtime.Predictor`'s ``apply``;
         default JAX, :func:`fsjax.pipeline.make_pipeline`).
+      thresholds: (free, occupied) occupancy probabilities of the OccupancyGrid's cells.
     """
 
     def __init__(self, model_config: ModelConfig, variables, method: str = "polar",
                  n_points: int = pipeline.DEFAULT_POINTS, blur_scale: float = 1.0,
                  frame_id: str = "base_link", overlay: bool = False, fuse: bool = False,
                  grid_resolution_m: float = 0.05, grid_size_m: float = 20.0,
-                 blur_reference: float = grid_lib.BLUR_REFERENCE, network=None):
+                 blur_reference: float = grid_lib.BLUR_REFERENCE, network=None,
+                 thresholds: tuple[float, float] = (grid_lib.MAP_FREE_THRESH,
+                                                    grid_lib.MAP_OCCUPIED_THRESH)):
         self.model_config, self.variables, self.network = model_config, variables, network
         self.method, self.n_points, self.blur_scale = method, n_points, blur_scale
         self.frame_id, self.overlay, self.fuse = frame_id, overlay, fuse
         self.grid_resolution_m, self.grid_size_m = grid_resolution_m, grid_size_m
-        self.blur_reference = blur_reference
+        self.blur_reference, self.thresholds = blur_reference, tuple(thresholds)
         self.compiled: Compiled | None = None
         self.compiles = 0
         self.logodds = None
         self.fused_spec: grid_lib.GridSpec | None = None
 
+    def reconfigure(self, **options) -> None:
+        """Change constructor options (not ``fuse`` or the network) between frames. The next
+        :meth:`prepare` recompiles when an option the compiled programs depend on changed; a new grid
+        cell or size restarts the fused grid (centred again by :meth:`fused_grid_for`)."""
+        allowed = ("method", "n_points", "blur_scale", "frame_id", "overlay",
+                   "grid_resolution_m", "grid_size_m", "blur_reference", "thresholds")
+        unknown = set(options) - set(allowed)
+        if unknown:
+            raise TypeError(f"reconfigure: unknown options {sorted(unknown)}")
+        changed = {k for k, v in options.items() if getattr(self, k) != v}
+        for key in changed:
+            setattr(self, key, options[key])
+        if changed & {"grid_resolution_m", "grid_size_m"}:
+            self.fused_spec, self.logodds = None, None
+        if changed & {"method", "n_points", "blur_scale", "grid_resolution_m", "grid_size_m"}:
+            self.compiled = None
+
+    def is_prepared(self, camera: CameraConfig) -> bool:
+        """Whether :meth:`prepare` for ``camera`` has nothing to compile."""
+        return self.compiled is not None and self.compiled.camera == camera
+
     def prepare(self, camera: CameraConfig) -> Compiled:
         """Compile for ``camera`` (ahead of time, on a dummy frame of its size) unless it is
         the camera compiled last; returns the compiled set."""
-        if self.compiled is not None and self.compiled.camera == camera:
+        if self.is_prepared(camera):
             return self.compiled
         size = self.model_config.size
         # The weights stay an argument (not frozen in as fsjax infer does): XLA then does not
@@ -163,7 +187,8 @@ class FrameProcessor:
         msgs.append(("freespace", messages.image_message(np.where(free, 255, 0).astype(np.uint8),
                                                          stamp_ns, image_frame_id)))
         msgs.append(("grid", messages.grid_message(logodds, c.grid_spec, stamp_ns,
-                                                   grid_frame_id or self.frame_id)))
+                                                   grid_frame_id or self.frame_id,
+                                                   self.thresholds)))
         if self.overlay:
             picture = visualize.overlay(frame, out.free, out.uv, out.border_valid, out.hit,
                                         size=self.model_config.size)
