@@ -1,18 +1,22 @@
 """End-to-end latency of `fsjax ros2`: camera Image -> PointCloud2, through rclpy, at 640x480.
 
 Starts the node (a subprocess, as a robot runs it) and an rclpy camera in this process that
-publishes synthetic frames stamped with the wall clock at a fixed rate, and receives the
-node's PointCloud2. Reports, over the frames answered:
+publishes synthetic frames stamped with the wall clock at a fixed rate, open loop (it never
+waits for an answer, and its publisher keeps one message: nothing queues on this side; the node
+drops frames that arrive while it is busy), and receives the node's PointCloud2. Reports:
 
-* end-to-end latency p50 / p95: receive time here - the image's stamp (serialising the image,
-  DDS both ways, decoding, undistortion, the pipeline, building and publishing the messages);
+* frames sent, answered and dropped (sent - answered), and the node's own totals;
+* end-to-end latency p50 / p95 over the answered frames: receive time here - the image's stamp
+  (serialising the image, DDS both ways, decoding, undistortion, the pipeline, building and
+  publishing the messages);
 * the node's own figures from its log: stamp -> publish latency and the jitted pipeline's time
   (p50 / p95), so the overhead of ROS around the pipeline is the difference.
 
-    python experiments/ros_latency.py --checkpoint runs/camvid224
+    python experiments/ros_latency.py --checkpoint runs/camvid224 --rate 10 --frames 100
+    python experiments/ros_latency.py --runtime onnxruntime --precision float32
     python experiments/ros_latency.py            # random weights, size-224 network
 
-Needs the [ros] extra. Prints one JSON object.
+Needs the [ros] extra. Prints one JSON object. Time it on an otherwise idle machine.
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ sys.path.insert(0, str(ROOT))
 
 STATS = re.compile(r"latency p50 ([\d.]+) ms p95 ([\d.]+) ms \(pipeline p50 ([\d.]+) ms "
                    r"p95 ([\d.]+) ms\)")
+TOTALS = re.compile(r"totals: (\d+) received, (\d+) published, (\d+) dropped, (\d+) rejected")
+COMPILED = re.compile(r"pipeline compiled for \S+ in ([\d.]+) s \(from cache: (\w+)")
 
 
 def random_checkpoint(size: int, folder: Path) -> Path:
@@ -80,7 +86,11 @@ def main() -> int:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--frames", type=int, default=60, help="frames timed (default 60)")
+    parser.add_argument("--warmup", type=int, default=5,
+                        help="frames sent first and not counted (default 5)")
     parser.add_argument("--rate", type=float, default=5.0, help="camera rate, Hz (default 5)")
+    parser.add_argument("--runtime", default="jax", help="the node's --runtime (default jax)")
+    parser.add_argument("--precision", help="the node's --precision (default: its own)")
     parser.add_argument("--reliable", action="store_true",
                         help="the node subscribes reliable (default: sensor-data, best effort)")
     args = parser.parse_args()
@@ -101,7 +111,9 @@ def main() -> int:
     node_process = subprocess.Popen(
         [sys.executable, "-m", "fsjax.cli", "ros2", "--checkpoint", str(run_dir),
          "--no-camera-info", "--width", str(args.width), "--height", str(args.height),
-         "--stats-period", "100000", *(["--reliable"] if args.reliable else []),
+         "--stats-period", "100000", "--runtime", args.runtime,
+         *(["--precision", args.precision] if args.precision else []),
+         *(["--reliable"] if args.reliable else []),
          "--ros-args", "-r", "image:=/latency/image"],
         stdout=open(log, "w"), stderr=subprocess.STDOUT, cwd=ROOT, env=env)
 
@@ -111,7 +123,9 @@ def main() -> int:
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    publisher = node.create_publisher(Image, "/latency/image", reliable)
+    # Depth 1: a frame the transport has not sent yet is replaced, never queued behind.
+    publisher = node.create_publisher(
+        Image, "/latency/image", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
     arrived: dict[int, int] = {}
     node.create_subscription(
         PointCloud2, "/fsjax/points",
@@ -126,7 +140,7 @@ def main() -> int:
     images = frames(args.width, args.height, 8)
     sent = []
     period = 1.0 / args.rate
-    for k in range(args.frames + 5):  # the first 5 warm the path up and are not counted
+    for k in range(args.frames + args.warmup):  # the warm-up frames are not counted
         msg = Image()
         msg.header.frame_id = "camera_optical"
         msg.height, msg.width, msg.encoding, msg.step = args.height, args.width, "rgb8", 3 * args.width
@@ -135,7 +149,7 @@ def main() -> int:
         stamp = time.time_ns()  # as a driver stamps at capture, just before publishing
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
         publisher.publish(msg)
-        if k >= 5:
+        if k >= args.warmup:
             sent.append(stamp)
         end = time.monotonic() + period
         while time.monotonic() < end:
@@ -153,17 +167,26 @@ def main() -> int:
     node.destroy_node()
     rclpy.shutdown(context=context)
     latency = np.array([(arrived[s] - s) / 1e6 for s in sent if s in arrived])
-    found = STATS.findall(log.read_text())
+    text = log.read_text()
+    found, totals, compiled = STATS.findall(text), TOTALS.findall(text), COMPILED.findall(text)
     if not len(latency) or not found:
         sys.exit(f"no answers or no stats line; the node's log: {log}")
     node_p50, node_p95, pipe_p50, pipe_p95 = map(float, found[-1])
+    received, published, dropped, rejected = map(int, totals[-1])
+    percentiles = lambda values: {"p50": round(float(np.percentile(values, 50)), 1),  # noqa: E731
+                                  "p95": round(float(np.percentile(values, 95)), 1)}
     print(json.dumps({
-        "frame": f"{args.width}x{args.height}", "rate_hz": args.rate, "frames_sent": len(sent),
-        "frames_answered": int(len(latency)),
-        "end_to_end_ms": {"p50": round(float(np.percentile(latency, 50)), 1),
-                          "p95": round(float(np.percentile(latency, 95)), 1)},
+        "frame": f"{args.width}x{args.height}", "rate_hz": args.rate,
+        "runtime": args.runtime, "precision": args.precision or "the node's default",
+        "frames_sent": len(sent), "frames_answered": int(len(latency)),
+        "frames_dropped": len(sent) - int(len(latency)),
+        "node_totals_with_warmup": {"received": received, "published": published,
+                                    "dropped": dropped, "rejected": rejected},
+        "end_to_end_ms": percentiles(latency),
         "node_stamp_to_publish_ms": {"p50": node_p50, "p95": node_p95},
         "pipeline_ms": {"p50": pipe_p50, "p95": pipe_p95},
+        "first_compile": {"seconds": float(compiled[0][0]), "from_cache": compiled[0][1]}
+        if compiled else None,
         "checkpoint": str(args.checkpoint or f"random weights, size {args.size}"),
     }, indent=2))
     return 0

@@ -581,6 +581,19 @@ def test_params_file_compressed_input_and_the_compile_cache(ros, checkpoint_dir,
     assert "Traceback" not in node.text()
 
 
+def test_a_wrong_value_in_the_params_file_exits_2_naming_the_parameter(checkpoint_dir, tmp_path):
+    require_rclpy()
+    params_file = tmp_path / "fsjax.yaml"
+    params_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
+        "checkpoint": str(checkpoint_dir), "pitch_deg": 120, "pitch": 20.0}}}))
+    node = NodeProcess(None, tmp_path / "node.log", ros_args=["--params-file", str(params_file)])
+    node.process.wait(timeout=120)
+    assert node.stop() == 2
+    lines = node.text().strip().splitlines()
+    assert "parameter 'pitch' (from --params-file or -p): not a parameter" in node.text()
+    assert lines[-1] == "fsjax: error: parameter 'pitch_deg': must be in [-90, 90], got 120.0"
+
+
 def test_ros2_without_the_extra_exits_2_with_the_install_line(checkpoint_dir, monkeypatch,
                                                               capsys):
     monkeypatch.setitem(sys.modules, "rclpy", None)  # import rclpy -> ImportError

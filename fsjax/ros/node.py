@@ -229,6 +229,10 @@ class FreespaceNode(Node):
         ``--camera`` file's mounting, else the table's default. Sets ``self.base_camera``."""
         flags = params.flag_values(args)
         values = {}
+        for name in sorted(set(getattr(self, "_parameter_overrides", {})) - set(params.BY_NAME)):
+            if name != "use_sim_time" and not name.startswith("qos_overrides."):
+                self.get_logger().warning(f"parameter '{name}' (from --params-file or -p): not "
+                                          f"a parameter of fsjax ros2; ignored")
 
         def declare(p: params.Parameter, default) -> None:
             given = p.name in flags
