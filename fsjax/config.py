@@ -115,11 +115,20 @@ class ModelConfig:
 
 # --------------------------------------------------------------------------- camera
 
-# Distortion models as ROS camera_info names them, and how many coefficients each uses, in
-# OpenCV order: plumb_bob k1 k2 p1 p2 k3; rational_polynomial k1 k2 p1 p2 k3 k4 k5 k6;
-# equidistant (OpenCV fisheye) k1 k2 k3 k4.
-DISTORTION_COEFFICIENTS = {"none": 0, "plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
-DISTORTION_MODELS = tuple(DISTORTION_COEFFICIENTS)
+# The one table of distortion models, as ROS camera_info names them: how many coefficients each
+# uses, in OpenCV order (plumb_bob k1 k2 p1 p2 k3; rational_polynomial k1 k2 p1 p2 k3 k4 k5 k6;
+# equidistant k1 k2 k3 k4), and the OpenCV camera model that undistorts it.
+DISTORTION_TABLE = {
+    "none": (0, "pinhole"),
+    "plumb_bob": (5, "pinhole"),
+    "rational_polynomial": (8, "pinhole"),
+    "equidistant": (4, "fisheye"),
+}
+DISTORTION_ALIASES = {"fisheye": "equidistant"}
+DISTORTION_COEFFICIENTS = {name: count for name, (count, _) in DISTORTION_TABLE.items()}
+DISTORTION_MODELS = tuple(DISTORTION_TABLE)
+# OpenCV's own camera models and the coefficient counts it accepts for each.
+OPENCV_COEFFICIENTS = {"pinhole": (4, 5, 8, 12, 14), "fisheye": (4,)}
 
 # The documented default camera (see CameraConfig): a generic 640x480 camera with a 65 deg
 # horizontal field of view, 0.5 m above the ground, tilted 20 deg down.
@@ -159,7 +168,7 @@ def check_distortion(model, coefficients, field: str = "distortion",
     """The one check of a distortion model and its coefficients (YAML, CameraInfo, config):
     a known model (``fisheye`` is read as ``equidistant``), finite numbers, and none beyond
     the model's count but zeros. Returns ``(model, coefficients)`` trimmed to the model's count."""
-    model = {"fisheye": "equidistant"}.get(model, model) if isinstance(model, str) else model
+    model = DISTORTION_ALIASES.get(model, model) if isinstance(model, str) else model
     if not isinstance(model, str) or model not in DISTORTION_COEFFICIENTS:
         raise FsjaxError(f"{prefix}field 'distortion_model' must be one of "
                          f"{', '.join(DISTORTION_MODELS)}, got {model!r}")
@@ -176,6 +185,31 @@ def check_distortion(model, coefficients, field: str = "distortion",
         raise FsjaxError(f"{prefix}field '{field}' has {len(values)} coefficients but the "
                          f"{model} model uses {used}; the extra ones must be 0, got {list(values)}")
     return model, tuple(float(c) for c in values[:used])
+
+
+def opencv_distortion(model, coefficients, prefix: str = "camera calibration: "
+                      ) -> tuple[str, tuple[float, ...]]:
+    """The OpenCV camera model ("pinhole" or "fisheye") and coefficients that undistort with
+    ``model``: OpenCV's own name with a count it accepts, or a name of DISTORTION_TABLE (or an
+    alias) whose coefficients pass :func:`check_distortion`, padded to a count OpenCV accepts.
+    Raises FsjaxError naming field 'model' or 'D'."""
+    known = tuple(dict.fromkeys((*OPENCV_COEFFICIENTS, *DISTORTION_TABLE, *DISTORTION_ALIASES)))
+    if not isinstance(model, str) or model not in known:
+        raise FsjaxError(f"{prefix}field 'model' must be one of {', '.join(known)}, got {model!r}")
+    if model in OPENCV_COEFFICIENTS:
+        try:
+            values = tuple(float(c) for c in np.asarray(coefficients, np.float64).reshape(-1))
+        except (TypeError, ValueError):
+            raise FsjaxError(f"{prefix}field 'D' must be a list of numbers") from None
+        allowed = OPENCV_COEFFICIENTS[model]
+        if len(values) not in allowed or not all(map(_finite, values)):
+            raise FsjaxError(f"{prefix}field 'D' must hold {' or '.join(map(str, allowed))} "
+                             f"finite numbers for the {model} model, got {len(values)}")
+        return model, values
+    model, values = check_distortion(model, coefficients, "D", prefix)
+    opencv = DISTORTION_TABLE[model][1]
+    count = min(c for c in OPENCV_COEFFICIENTS[opencv] if c >= len(values))
+    return opencv, values + (0.0,) * (count - len(values))
 
 
 def _finite(value: float) -> bool:
@@ -247,6 +281,12 @@ class CameraConfig:
         return dataclasses.replace(self, width=width, height=height, fx=self.fx * sx,
                                    fy=self.fy * sy, cx=(self.cx + 0.5) * sx - 0.5,
                                    cy=(self.cy + 0.5) * sy - 0.5)
+
+    @property
+    def coefficients(self) -> tuple[float, ...]:
+        """The distortion coefficients, exactly as many as the model uses (missing ones 0)."""
+        count = DISTORTION_COEFFICIENTS[self.distortion_model]
+        return (tuple(self.distortion) + (0.0,) * count)[:count]
 
     def __post_init__(self):
         def fail(name, problem):

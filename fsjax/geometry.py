@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from fsjax.config import DISTORTION_COEFFICIENTS, CameraConfig
+from fsjax.config import CameraConfig
 from fsjax.errors import FsjaxError
 from fsjax.preprocess import DEFAULT_KEEP, crop_top
 
@@ -50,8 +50,8 @@ class Camera:
 
     Attributes:
       fx, fy, cx, cy: ``()`` float32, camera matrix in pixels.
-      distortion: ``(D,)`` float32 coefficients in OpenCV order, D fixed by the model:
-        plumb_bob 5, rational_polynomial 8, equidistant 4, none 0.
+      distortion: ``(D,)`` float32 coefficients in OpenCV order, D fixed by the model
+        (fsjax.config.DISTORTION_TABLE).
       camera_to_base: ``(4, 4)`` float32, takes optical-frame points to base-frame points.
       max_range_m: ``()`` float32.
       distortion_model: static, one of fsjax.config.DISTORTION_MODELS.
@@ -72,11 +72,10 @@ class Camera:
     @classmethod
     def from_config(cls, config: CameraConfig) -> "Camera":
         """The arrays of a :class:`~fsjax.config.CameraConfig` (coefficients padded with 0)."""
-        count = DISTORTION_COEFFICIENTS[config.distortion_model]
-        coefficients = (tuple(config.distortion) + (0.0,) * count)[:count]
+        coefficients = config.coefficients
         f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
         return cls(fx=f32(config.fx), fy=f32(config.fy), cx=f32(config.cx), cy=f32(config.cy),
-                   distortion=jnp.asarray(coefficients, jnp.float32).reshape(count),
+                   distortion=jnp.asarray(coefficients, jnp.float32).reshape(len(coefficients)),
                    camera_to_base=camera_to_base(config), max_range_m=f32(config.max_range_m),
                    distortion_model=config.distortion_model, width=config.width,
                    height=config.height)

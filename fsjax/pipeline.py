@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from fsjax import border as border_lib
 from fsjax import geometry, preprocess, tta as tta_lib
-from fsjax.config import DISTORTION_COEFFICIENTS, CameraConfig, ModelConfig
+from fsjax.config import CameraConfig, ModelConfig
 from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 from fsjax.model import FreespaceNet, freespace_map
@@ -175,7 +175,5 @@ def undistorter_for(camera: CameraConfig) -> preprocess.Undistorter | None:
     when the camera has no distortion. It keeps the camera matrix (new_K = K)."""
     if camera.distortion_model == "none" or not any(camera.distortion):
         return None
-    count = DISTORTION_COEFFICIENTS[camera.distortion_model]
-    coefficients = (tuple(camera.distortion) + (0.0,) * count)[:count]  # missing trailing = 0
     matrix = [[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]]
-    return preprocess.Undistorter(matrix, coefficients, camera.distortion_model)
+    return preprocess.Undistorter(matrix, camera.coefficients, camera.distortion_model)

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fsjax.config import check_camera_matrix
+from fsjax.config import check_camera_matrix, opencv_distortion
 from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 
@@ -362,13 +362,6 @@ def blur_factor(grey: jax.Array) -> jax.Array:
 
 # --------------------------------------------------------------------------- undistortion (host)
 
-CAMERA_MODELS = {
-    "pinhole": "pinhole", "plumb_bob": "pinhole", "rational_polynomial": "pinhole",
-    "fisheye": "fisheye", "equidistant": "fisheye",
-}
-_PINHOLE_COEFF_COUNTS = (4, 5, 8, 12, 14)  # what cv2.initUndistortRectifyMap accepts
-
-
 def _camera_matrix(value, field: str) -> np.ndarray:
     fx, fy, cx, cy = check_camera_matrix(value, field)
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
@@ -379,10 +372,11 @@ class Undistorter:
 
     Args:
       K: ``(3, 3)`` (or 9 numbers, row-major) camera matrix of the distorted camera.
-      D: distortion coefficients: pinhole 4, 5, 8, 12 or 14 (OpenCV order k1 k2 p1 p2 [k3 ...]);
-        fisheye exactly 4 (k1..k4).
-      model: "pinhole" (alias "plumb_bob", "rational_polynomial") or "fisheye" (alias
-        "equidistant").
+      D: distortion coefficients in OpenCV order (k1 k2 p1 p2 [k3 ...]): for OpenCV's "pinhole"
+        4, 5, 8, 12 or 14, for its "fisheye" exactly 4 (k1..k4); for a model of
+        fsjax.config.DISTORTION_TABLE, as its check_distortion allows.
+      model: "pinhole", "fisheye" (OpenCV's names) or a name in fsjax.config.DISTORTION_TABLE
+        (plumb_bob, rational_polynomial, equidistant, none).
       new_K: camera matrix of the undistorted image; default ``K``. The geometry stage must
         project with :attr:`camera_matrix`.
 
@@ -391,22 +385,10 @@ class Undistorter:
     """
 
     def __init__(self, K, D: Sequence[float], model: str = "pinhole", new_K=None):
-        if not isinstance(model, str) or model not in CAMERA_MODELS:
-            raise FsjaxError(f"camera calibration: field 'model' must be one of "
-                             f"{', '.join(CAMERA_MODELS)}, got {model!r}")
-        self.model = CAMERA_MODELS[model]
+        self.model, coeffs = opencv_distortion(model, D)
         self.K = _camera_matrix(K, "K")
         self.camera_matrix = self.K if new_K is None else _camera_matrix(new_K, "new_K")
-        try:
-            coeffs = np.asarray(D, np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            raise FsjaxError("camera calibration: field 'D' must be a list of numbers") from None
-        allowed = (4,) if self.model == "fisheye" else _PINHOLE_COEFF_COUNTS
-        if coeffs.size not in allowed or not np.all(np.isfinite(coeffs)):
-            raise FsjaxError(f"camera calibration: field 'D' must hold "
-                             f"{' or '.join(map(str, allowed))} finite numbers for the "
-                             f"{self.model} model, got {coeffs.size}")
-        self.D = coeffs
+        self.D = np.asarray(coeffs, np.float64)
         self._maps: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def maps(self, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:

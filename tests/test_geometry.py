@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fsjax import calibration, geometry, preprocess
-from fsjax.config import CameraConfig, from_dict, to_dict
+from fsjax.config import DISTORTION_MODELS, DISTORTION_TABLE, CameraConfig, from_dict, to_dict
 from fsjax.errors import FsjaxError
 
 PLUMB_BOB = (-0.28, 0.07, 1e-3, -5e-4, 0.01)
@@ -313,6 +313,33 @@ def test_camera_config_rejects_bad_fields_by_name(field, value):
         kwargs = {field: value}
     with pytest.raises(FsjaxError, match=f"'{field}'"):
         CameraConfig(**kwargs)
+
+
+@pytest.mark.parametrize("model", DISTORTION_MODELS)
+def test_one_distortion_table_for_config_geometry_and_undistorter(model):
+    """CameraConfig, geometry.Camera and the OpenCV Undistorter take the same models with the
+    same coefficient counts (DISTORTION_TABLE)."""
+    count, opencv = DISTORTION_TABLE[model]
+    coefficients = tuple(0.01 * (i + 1) for i in range(count))
+    camera = CameraConfig(distortion_model=model, distortion=coefficients + (0.0,))
+    assert camera.coefficients == coefficients
+    assert geometry.Camera.from_config(camera).distortion.shape == (count,)
+    undistort = preprocess.Undistorter(np.diag([300.0, 300.0, 1.0]), camera.distortion, model)
+    assert undistort.model == opencv
+    np.testing.assert_allclose(undistort.D[:count], coefficients)
+    assert not undistort.D[count:].any()
+    one_too_many = coefficients + (0.1,)
+    with pytest.raises(FsjaxError, match=f"the {model} model uses {count}"):
+        CameraConfig(distortion_model=model, distortion=one_too_many)
+    with pytest.raises(FsjaxError, match=f"the {model} model uses {count}"):
+        preprocess.Undistorter(np.diag([300.0, 300.0, 1.0]), one_too_many, model)
+
+
+def test_unknown_distortion_model_is_refused_by_config_and_undistorter_alike():
+    for make in (lambda: CameraConfig(distortion_model="kannala"),
+                 lambda: preprocess.Undistorter(np.diag([300.0, 300.0, 1.0]), (), "kannala")):
+        with pytest.raises(FsjaxError, match=", ".join(DISTORTION_MODELS)):
+            make()
 
 
 def test_camera_to_base_must_keep_the_camera_above_the_ground():
