@@ -127,13 +127,16 @@ def latest_step(directory: Path) -> Optional[int]:
     return max(steps, default=None)
 
 
-def check_resume(directory: Path, model_config: ModelConfig,
-                 train_config: TrainConfig) -> Optional[int]:
+def check_resume(directory: Path, model_config: ModelConfig, train_config: TrainConfig,
+                 augment_config: Any) -> Optional[int]:
     """Before resuming: the newest complete step of ``directory`` (None: nothing to resume).
 
+    The one resume-compatibility rule: the checkpoint's model, training (but for
+    RESUMABLE_CHANGES) and augmentation configs must equal the requested ones.
+
     Raises:
-      FsjaxError: the step's meta is unreadable, or it was trained with another model
-        config or another training recipe; the message lists every differing field.
+      FsjaxError: the step's meta is unreadable, or it was made with other configs; the
+        message lists every differing field of all three.
     """
     step = latest_step(directory)
     if step is None:
@@ -143,10 +146,14 @@ def check_resume(directory: Path, model_config: ModelConfig,
         meta = read_meta(manager(directory, keep=1_000_000, read_only=True), step)
     except Exception as error:
         raise _damaged(where, error) from error
-    differences = _differences("model", meta.get("model_config"), to_dict(model_config),
-                               to_dict(ModelConfig()))
-    differences += _differences("train", meta.get("train_config"), to_dict(train_config),
-                                to_dict(TrainConfig()), ignore=RESUMABLE_CHANGES)
+    differences = []
+    for kind, config, ignore in (("model", model_config, ()),
+                                 ("train", train_config, RESUMABLE_CHANGES),
+                                 ("augment", augment_config, ())):
+        saved = meta.get(f"{kind}_config")
+        if saved is None and kind == "augment":
+            continue  # stored since augmentation became configurable; older runs resume as before
+        differences += _differences(kind, saved, to_dict(config), to_dict(type(config)()), ignore)
     if differences:
         raise FsjaxError(f"{where}: cannot resume, the checkpoint was made with another "
                          f"configuration: {'; '.join(differences)}; resume with the flags of "

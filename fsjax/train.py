@@ -23,7 +23,7 @@ import optax
 from flax.training import train_state
 
 from fsjax import checkpoint, distributed, evaluate, preprocess
-from fsjax.config import ModelConfig, TrainConfig, from_dict, to_dict
+from fsjax.config import ModelConfig, TrainConfig, to_dict
 from fsjax.data.augment import AugmentConfig, augment_batch
 from fsjax.data.batches import random_batches
 from fsjax.data.dataset import IGNORE
@@ -427,7 +427,9 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
     check_integer(log_every, "fit: field 'log_every'")
     last = checkpoint.manager(out_dir / checkpoint.LAST, keep=train_config.keep)
     best = checkpoint.manager(out_dir / checkpoint.BEST, keep=1)
-    resuming = resume and last.latest_step() is not None
+    augment = augment_config or AugmentConfig()
+    resuming = resume and checkpoint.check_resume(out_dir / checkpoint.LAST, model_config,
+                                                  train_config, augment) is not None
     if batches is None:
         sharding = None if mesh is None else distributed.batch_sharding(mesh)
         batches = functools.partial(random_batches, train_images, train_labels,
@@ -444,18 +446,10 @@ def fit(model_config: ModelConfig, train_config: TrainConfig, train_images: np.n
         state = shard_state(state, model_config, train_config, mesh, fsdp)  # restore lands sharded
     meta = dict(meta or {})
     meta.update(model_config=to_dict(model_config), train_config=to_dict(train_config),
-                augment_config=to_dict(augment_config or AugmentConfig()))
+                augment_config=to_dict(augment))
     best_miou = -1.0
     if resuming:
         tree, saved_meta = checkpoint.restore(last, last.latest_step(), state_tree(state))
-        saved_model = saved_meta.get("model_config")
-        if not isinstance(saved_model, dict) or to_dict(
-                from_dict(ModelConfig, saved_model, where=str(out_dir))) != meta["model_config"]:
-            raise FsjaxError(f"{out_dir}: checkpoint model config {saved_model} "
-                             f"differs from the requested {meta['model_config']}")
-        if saved_meta.get("augment_config", meta["augment_config"]) != meta["augment_config"]:
-            raise FsjaxError(f"{out_dir}: checkpoint augment config {saved_meta['augment_config']} "
-                             f"differs from the requested {meta['augment_config']}")
         if mesh is None:
             # as a fresh state holds them (uncommitted arrays, a Python step), so the train step
             # compiled for a fresh start (or cached from one) serves the resumed run too
@@ -592,8 +586,9 @@ def train_and_evaluate(data: str, out_dir: Path, model_config: ModelConfig,
     if train_config.freeze_backbone and not (pretrained or init or resume):
         raise FsjaxError("--freeze-backbone keeps the backbone as loaded: give --pretrained TFLITE "
                          "(or --init CHECKPOINT), else it would stay random")
-    resuming = resume and checkpoint.check_resume(out_dir / checkpoint.LAST, model_config,
-                                                  train_config) is not None
+    resuming = resume and checkpoint.check_resume(  # before any dataset is loaded
+        out_dir / checkpoint.LAST, model_config, train_config,
+        augment_config or AugmentConfig()) is not None
     if not resume and (out_dir / checkpoint.LAST).is_dir() and any((out_dir / checkpoint.LAST).iterdir()):
         raise FsjaxError(f"{out_dir}: already holds a training run; pass --resume to continue it, "
                          f"or choose another --out")

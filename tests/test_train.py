@@ -11,8 +11,10 @@ import pytest
 
 from fsjax import checkpoint, train
 from fsjax.cli import main
-from fsjax.config import TrainConfig
+from fsjax.config import TrainConfig, to_dict
+from fsjax.data.augment import AugmentConfig
 from fsjax.data.batches import random_batches
+from fsjax.errors import FsjaxError
 from helpers import SMALL, SMALL_FLAGS, tiny_dataset
 
 
@@ -62,6 +64,42 @@ def test_a_few_steps_lower_the_loss(tmp_path):
         state, metrics = step(state, *next(batches))
         losses.append(float(metrics["loss"]))
     assert np.mean(losses[-3:]) < 0.7 * np.mean(losses[:3]), losses
+
+
+def _saved_run(out, train_config, **meta):
+    meta = {"model_config": to_dict(SMALL), "train_config": to_dict(train_config),
+            "augment_config": to_dict(AugmentConfig()), **meta}
+    checkpoint.save(checkpoint.manager(out / checkpoint.LAST, keep=1), 3,
+                    {"x": np.zeros(2, np.float32)}, meta)
+
+
+def test_resume_lists_every_differing_model_train_and_augment_field(tmp_path):
+    config = TrainConfig(epochs=2, samples_per_epoch=4, batch_size=2, eval_every=0)
+    _saved_run(tmp_path, config)
+    model = dataclasses.replace(SMALL, aux=False)
+    other = dataclasses.replace(config, learning_rate=1e-3, keep=7)  # keep may change
+    augment = AugmentConfig(flip_prob=0.0)
+    images, labels = np.zeros((2, 32, 32, 3), np.uint8), np.zeros((2, 32, 32), np.uint8)
+    expected = ["model field 'aux': checkpoint True, requested False",
+                "train field 'learning_rate': checkpoint 0.0006, requested 0.001",
+                "augment field 'flip_prob': checkpoint 0.5, requested 0.0"]
+    for resume in (lambda: checkpoint.check_resume(tmp_path / checkpoint.LAST, model, other,
+                                                   augment),
+                   lambda: train.fit(model, other, images, labels, tmp_path, resume=True,
+                                     augment_config=augment)):
+        with pytest.raises(FsjaxError, match="cannot resume") as error:
+            resume()
+        listed = str(error.value).split("configuration: ")[1].split("; resume with")[0]
+        assert listed.split("; ") == expected
+    assert checkpoint.check_resume(tmp_path / checkpoint.LAST, SMALL,
+                                   dataclasses.replace(config, keep=7), AugmentConfig()) == 3
+
+
+def test_resume_of_a_run_that_stored_no_augment_config(tmp_path):
+    config = TrainConfig(epochs=2)
+    _saved_run(tmp_path, config, augment_config=None)
+    assert checkpoint.check_resume(tmp_path / checkpoint.LAST, SMALL, config,
+                                   AugmentConfig(flip_prob=0.0)) == 3
 
 
 def test_resume_continues_exactly(tmp_path):
