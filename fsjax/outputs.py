@@ -70,7 +70,7 @@ class InferWriters:
                              f"remove it")
 
     def _overlay(self, frame, result, index):
-        image = visualize.overlay(frame.image, result.free[index], result.uv[index],
+        image = visualize.overlay(frame.image, result.margin[index], result.uv[index],
                                   result.border_valid[index], result.hit[index], size=self.size)
         if len(self.sheet) < SHEET_FRAMES:
             plot = visualize.BirdsEye.for_camera(self.camera, self.size, size_px=max(64, image.shape[0]))

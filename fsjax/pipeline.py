@@ -1,7 +1,8 @@
 """The whole per-frame chain as one jit-compiled function: frames -> freespace -> border -> 3D.
 
 frames ``(B, H, W, 3) uint8`` -> :func:`fsjax.preprocess.preprocess` (bottom 2/3, S x S, aux
-input) -> :class:`~fsjax.model.FreespaceNet` -> freespace map (argmax) -> border points
+input) -> :class:`~fsjax.model.FreespaceNet` -> freespace map (argmax, from the free margin of
+the logits) -> border points
 (:mod:`fsjax.border`: polar, vertical or contour) -> each border point through the crop/resize
 back to image pixels and onto the ground (:func:`fsjax.geometry.model_pixels_to_ground`, the
 pinhole model plus the camera's mounting) -> every point gets the frame's blur factor as its
@@ -32,7 +33,7 @@ from fsjax import geometry, preprocess, tta as tta_lib
 from fsjax.config import CameraConfig, ModelConfig
 from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
-from fsjax.model import FreespaceNet, freespace_map
+from fsjax.model import FreespaceNet
 from fsjax.pointcloud import intensity_from_blur
 
 DEFAULT_POINTS = 64
@@ -43,7 +44,7 @@ class PipelineOutput(NamedTuple):
 
     Attributes:
       free: ``(S, S) bool`` freespace map in the model frame (the S x S view of the frame's
-        bottom ``keep`` rows); :func:`fsjax.visualize.free_to_frame` maps it to frame pixels.
+        bottom ``keep`` rows): ``margin > 0``.
       uv: ``(n, 2) float32`` border points (u, v) in model-frame pixels.
       border_valid: ``(n,) bool`` the border method's validity mask.
       hit: ``(n,) bool`` a real border (an obstacle pixel was met), not a "no return".
@@ -52,6 +53,8 @@ class PipelineOutput(NamedTuple):
         within the camera's max range.
       intensity: ``(n,) float32`` the frame's blur intensity on valid points, 0 elsewhere.
       blur: ``() float32`` the frame's blur factor (variance of |Laplacian|).
+      margin: ``(S, S) float32`` the free margin (:func:`fsjax.preprocess.free_margin`);
+        :func:`fsjax.visualize.free_to_frame` maps it to the frame pixels evaluation scores.
     """
 
     free: jax.Array
@@ -62,6 +65,7 @@ class PipelineOutput(NamedTuple):
     point_valid: jax.Array
     intensity: jax.Array
     blur: jax.Array
+    margin: jax.Array
 
 
 def _check_options(method: str, n_points: int, blur_scale: float) -> None:
@@ -79,8 +83,8 @@ def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_poin
             blur_scale: float, keep: float, frames_undistorted: bool,
             max_range_px: float | None, apply: Callable | None = None,
             tta: str = "none") -> tuple[Callable, Callable]:
-    """The pipeline's two stages: ``network(variables, frames (B,H,W,3)) -> free (B,S,S) bool``
-    on a whole batch, and ``navigate(free (S,S), frame (H,W,3)) -> PipelineOutput`` per frame."""
+    """The pipeline's two stages: ``network(variables, frames (B,H,W,3)) -> margin (B,S,S)``
+    on a whole batch, and ``navigate(margin (S,S), frame (H,W,3)) -> PipelineOutput`` per frame."""
     _check_options(method, n_points, blur_scale)
     tta_lib.check_tta(tta)
     model = FreespaceNet(model_config)
@@ -94,16 +98,17 @@ def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_poin
                              f"camera is calibrated for {camera.width}x{camera.height}; use "
                              f"CameraConfig.scaled_to")
         logits = tta_lib.frame_logits(model, variables, frames.astype(jnp.uint8), tta, keep, apply)
-        return freespace_map(logits) != 0
+        return preprocess.free_margin(logits)
 
-    def navigate(free, frame) -> PipelineOutput:
+    def navigate(margin, frame) -> PipelineOutput:
+        free = margin > 0  # the argmax
         found = border_lib.border_points(free, method, n_points, max_range_px=max_range_px)
         points, point_valid = geometry.model_pixels_to_ground(
             found.uv, found.valid, camera, size, keep, distorted=not frames_undistorted)
         blur = preprocess.blur_factor(preprocess.to_grey(frame.astype(jnp.uint8)))
         intensity = jnp.where(point_valid, intensity_from_blur(blur, blur_scale), 0.0)
         return PipelineOutput(free, found.uv, found.valid, found.hit, points, point_valid,
-                              intensity, blur)
+                              intensity, blur, margin)
 
     return network, navigate
 

@@ -312,20 +312,40 @@ def crop_and_resize_labels(labels: jax.Array, size: int, keep: float = DEFAULT_K
     return resize_mask(crop_bottom_mask(labels, keep), size)
 
 
-def logits_to_frame(logits: jax.Array, frame_hw: tuple[int, int],
-                    keep: float = DEFAULT_KEEP) -> jax.Array:
-    """The inverse of :func:`crop_and_resize` for predictions: ``(B, S, S, 2)`` logits ->
-    ``(B, H, W)`` uint8 freespace map of the original frame.
+def free_margin(logits: jax.Array) -> jax.Array:
+    """``(..., 2)`` logits -> ``(...)`` float32 free margin, logit 1 - logit 0: free where > 0
+    (the argmax, :func:`fsjax.model.freespace_map`)."""
+    return (logits[..., 1] - logits[..., 0]).astype(jnp.float32)
 
-    The logits are resized (bilinear) to the crop's size and placed at its rows; the rows
-    above the crop (:func:`crop_top`) are not free.
+
+def to_frame(free: jax.Array, frame_hw: tuple[int, int], keep: float = DEFAULT_KEEP) -> jax.Array:
+    """The inverse of :func:`crop_and_resize` for a model-frame map: ``(..., S, S)`` ->
+    ``(..., H, W)`` bool at frame resolution, the rows above the crop (:func:`crop_top`) not free.
+
+    A float map is a prediction's :func:`free_margin`: resized bilinearly to the crop, then
+    thresholded at 0, so evaluation, overlays and the pipeline's frame maps agree pixel for
+    pixel. A bool or integer map is a mask (a label, or a prediction without its margin):
+    resized nearest, as :func:`crop_and_resize_labels` resizes labels, so classes never mix.
     """
     height, width = frame_hw
     top = crop_top(height, keep)
-    resized = jax.image.resize(logits, (logits.shape[0], height - top, width, logits.shape[-1]),
-                               method="linear")
-    free = (resized[..., 1] > resized[..., 0]).astype(jnp.uint8)
-    return jnp.pad(free, ((0, 0), (top, 0), (0, 0)))
+    free = jnp.asarray(free)
+    if jnp.issubdtype(free.dtype, jnp.floating):
+        margin = jax.image.resize(free.astype(jnp.float32),
+                                  (*free.shape[:-2], height - top, width), method="linear")
+        inside = margin > 0
+    else:
+        rows = _nearest_indices(free.shape[-2], height - top)
+        cols = _nearest_indices(free.shape[-1], width)
+        inside = jnp.take(jnp.take(free, rows, axis=-2), cols, axis=-1) != 0
+    return jnp.pad(inside, [(0, 0)] * (free.ndim - 2) + [(top, 0), (0, 0)])
+
+
+def logits_to_frame(logits: jax.Array, frame_hw: tuple[int, int],
+                    keep: float = DEFAULT_KEEP) -> jax.Array:
+    """``(B, S, S, 2)`` logits -> ``(B, H, W)`` uint8 freespace map of the original frame
+    (:func:`to_frame` of their :func:`free_margin`): what evaluation scores."""
+    return to_frame(free_margin(logits), frame_hw, keep).astype(jnp.uint8)
 
 
 def preprocess(frames: jax.Array, size: int = DEFAULT_SIZE,

@@ -39,18 +39,10 @@ def _frame(frame) -> np.ndarray:
 
 def free_to_frame(free, frame_hw: tuple[int, int], keep: float = preprocess.DEFAULT_KEEP
                   ) -> np.ndarray:
-    """``(S, S)`` model-frame freespace map -> ``(H, W) bool`` at frame resolution.
-
-    The map covers the frame's bottom rows (from :func:`fsjax.preprocess.crop_top`); it is
-    resized there (nearest, pixel centres) and the rows above it are not free.
-    """
-    height, width = frame_hw
-    top = preprocess.crop_top(height, keep)
-    small = np.asarray(free).astype(np.uint8)
-    resized = cv2.resize(small, (width, height - top), interpolation=cv2.INTER_NEAREST_EXACT)
-    out = np.zeros((height, width), bool)
-    out[top:] = resized != 0
-    return out
+    """``(S, S)`` model-frame map -> ``(H, W) bool`` at frame resolution
+    (:func:`fsjax.preprocess.to_frame`): a float free margin (``PipelineOutput.margin``) is
+    resampled as evaluation resamples it, a bool mask nearest."""
+    return np.asarray(preprocess.to_frame(np.asarray(free), tuple(frame_hw), keep))
 
 
 def border_to_frame(uv_model, size: int, frame_hw: tuple[int, int],
@@ -65,7 +57,9 @@ def overlay(frame, free, uv=None, valid=None, hit=None, keep: float = preprocess
 
     Args:
       frame: ``(H, W, 3) uint8`` RGB, the frame the model saw.
-      free: ``(S, S)`` model-frame map (as the pipeline returns) or ``(H, W)`` frame-size map.
+      free: ``(S, S)`` model-frame map: the pipeline's ``margin`` (then free is what
+        evaluation scores) or a bool mask (see :func:`free_to_frame`); or an ``(H, W)`` bool
+        frame-size map.
       uv: ``(n, 2)`` border points in model-frame pixels (S from ``free``), or None.
       valid: ``(n,) bool`` which points to draw (None: all).
       hit: ``(n,) bool`` real borders drawn red; other valid points (max range) yellow.

@@ -164,6 +164,37 @@ def test_free_to_frame_fills_the_crop_and_leaves_the_top_not_free():
     np.testing.assert_array_equal(full, expected)
 
 
+def test_overlay_free_pixels_are_the_evaluation_s_free_pixels(tmp_path):
+    """The overlay `fsjax infer` writes tints exactly the pixels evaluation scores as free."""
+    import jax.numpy as jnp
+
+    from fsjax import evaluate, frames as frames_lib, pipeline
+    from fsjax.config import CameraConfig, ModelConfig
+    from fsjax.model import FreespaceNet
+    from fsjax.outputs import InferWriters
+
+    def network(variables, image, aux):  # free where the frame is brighter than mid-grey
+        return jnp.stack([jnp.zeros_like(image[..., 0]), image[..., 0]], axis=-1)
+
+    rows, cols = np.mgrid[:48, :64]
+    grey = np.clip(20 + 3 * cols + 2 * np.abs(rows - 30) - 2 * rows, 10, 245).astype(np.uint8)
+    frames = np.repeat(grey[None, ..., None], 3, axis=-1)
+    config, camera = ModelConfig(size=32, aux=False), CameraConfig.default_for(64, 48)
+    result = pipeline.make_pipeline(config, camera, n_points=POINTS, network=network)({}, frames)
+    result = type(result)(*(np.asarray(field) for field in result))
+    scored = np.asarray(evaluate.make_predict_fn(FreespaceNet(config), network)({}, frames))[0]
+    assert 0 < scored[16:].mean() < 1  # a boundary crossing the crop
+    writers = InferWriters(tmp_path, "image", camera, config.size)
+    writers.write([frames_lib.Frame("ramp", frames[0], 0)], result, None)
+    written = cv2.cvtColor(cv2.imread(str(tmp_path / "overlays" / "ramp.png")), cv2.COLOR_BGR2RGB)
+    tinted = np.any(written != frames[0], axis=-1)
+    drawn = np.zeros_like(tinted)  # the border points' discs are drawn over the tint
+    for u, v in visualize.border_to_frame(result.uv[0], config.size, (48, 64)):
+        drawn[max(0, round(v) - 3): round(v) + 4, max(0, round(u) - 3): round(u) + 4] = True
+    np.testing.assert_array_equal(tinted[~drawn], scored[~drawn] != 0)
+    np.testing.assert_array_equal(visualize.free_to_frame(result.margin[0], (48, 64)), scored != 0)
+
+
 def test_overlay_tints_free_space_and_draws_border_points():
     frame = np.full((48, 64, 3), 100, np.uint8)
     free = np.zeros((32, 32), bool)
