@@ -96,9 +96,10 @@ def _train(args) -> int:
 
 def cmd_eval(args) -> int:
     """Evaluate a checkpoint on a dataset split at the labels' native resolution."""
-    from fsjax import evaluate
+    from fsjax import evaluate, runtime
 
-    metrics = evaluate.evaluate_checkpoint(args.checkpoint, args.data, args.split, args,
+    metrics = evaluate.evaluate_checkpoint(args.checkpoint, args.data, args.split,
+                                           runtime.RuntimeOptions.from_fields(args),
                                            batch_size=args.batch_size, tta=args.tta,
                                            ema=not args.trained_weights, progress=not args.json)
     if args.json:

@@ -70,18 +70,19 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
     if not force and all(v is None for v in given) and not _in_managed_cluster():
         return False
     if num_processes is not None and num_processes < 1:
-        raise FsjaxError(f"--num-processes must be >= 1, got {num_processes}")
+        raise FsjaxError(f"distributed: field 'num_processes' must be >= 1, got {num_processes}")
     if process_id is not None and num_processes is not None and not 0 <= process_id < num_processes:
-        raise FsjaxError(f"--process-id must be in [0, {num_processes}), got {process_id}")
+        raise FsjaxError(f"distributed: field 'process_id' must be in [0, {num_processes}), "
+                         f"got {process_id}")
     if coordinator is not None and ":" not in coordinator:
-        raise FsjaxError(f"--coordinator must be HOST:PORT, got {coordinator!r}")
+        raise FsjaxError(f"distributed: field 'coordinator' must be HOST:PORT, got {coordinator!r}")
     try:
         jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
                                    process_id=process_id, initialization_timeout=timeout_s)
     except (ValueError, RuntimeError) as error:
         first = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise FsjaxError(f"jax.distributed could not start ({first}); give --coordinator HOST:PORT, "
-                         f"--num-processes N and --process-id I (or {ENV_COORDINATOR}, "
+        raise FsjaxError(f"jax.distributed could not start ({first}); give coordinator HOST:PORT, "
+                         f"num_processes N and process_id I (or {ENV_COORDINATOR}, "
                          f"{ENV_NUM_PROCESSES}, {ENV_PROCESS_ID})") from error
     return True
 

@@ -160,11 +160,10 @@ def evaluate_checkpoint(folder, data: str, split: str = "val", runtime_options=N
     """What ``fsjax eval`` prints: a training run's checkpoint scored on a dataset split, every
     frame at its own native resolution (mixed sizes allowed).
 
-    ``runtime_options``: the :func:`fsjax.runtime.add_runtime_arguments` fields (``runtime``,
-    ``precision``, ...; None: JAX at the checkpoint's dtype); ``ema``: the weight average when
+    ``runtime_options``: a :class:`fsjax.runtime.RuntimeOptions` (None: JAX at the
+    checkpoint's dtype); ``ema``: the weight average when
     the checkpoint kept one. The result adds ``runtime`` and ``precision``.
     """
-    import argparse
     import sys
     from pathlib import Path
 
@@ -173,9 +172,8 @@ def evaluate_checkpoint(folder, data: str, split: str = "val", runtime_options=N
 
     model_config, variables, meta = checkpoint.load_for_inference(Path(folder), ema=ema)
     datasets = load_dataset_by_size(data, split)
-    options = runtime_options or argparse.Namespace(runtime="jax", precision=None)
-    predictor = runtime.predictor_from_args(
-        options, model_config, variables, meta,
+    predictor = runtime.predictor_for(
+        runtime_options or runtime.RuntimeOptions(), model_config, variables, meta, folder,
         log=lambda line: print(f"fsjax: {line}", file=sys.stderr))
     bar = None
     if progress:

@@ -80,8 +80,9 @@ def run(options: InferOptions) -> dict:
 
     model_config, variables, meta = checkpoint.load_for_inference(Path(options.checkpoint),
                                                                   ema=not options.trained_weights)
-    predictor = runtime.predictor_from_args(options, model_config, variables, meta,
-                                            log=lambda line: print(f"fsjax: {line}", file=sys.stderr))
+    predictor = runtime.predictor_for(runtime.RuntimeOptions.from_fields(options), model_config,
+                                      variables, meta, options.checkpoint,
+                                      log=lambda line: print(f"fsjax: {line}", file=sys.stderr))
     kind, stream = frames_lib.open_frames(options.input, max_side=options.max_side,
                                           max_frames=options.max_frames)
     first = next(stream, None)

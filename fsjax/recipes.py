@@ -66,7 +66,7 @@ def configs(recipe: str, base: TrainConfig, **overrides) -> tuple[TrainConfig, A
     turns ``hsv_jitter`` on.
     """
     if recipe not in RECIPES:
-        raise FsjaxError(f"--recipe must be one of {', '.join(RECIPES)}, got {recipe!r}")
+        raise FsjaxError(f"recipe must be one of {', '.join(RECIPES)}, got {recipe!r}")
     preset = RECIPES[recipe]
     overrides = {k: v for k, v in overrides.items() if v is not None}
     train_fields = {f.name for f in dataclasses.fields(TrainConfig)}

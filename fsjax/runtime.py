@@ -20,7 +20,8 @@ bench, the ROS 2 node) the same ``--runtime`` / ``--precision`` flags::
 
     add_runtime_arguments(parser)                       # building the parser
     config, variables, meta = checkpoint.load_for_inference(Path(args.checkpoint))
-    predictor = predictor_from_args(args, config, variables, meta)
+    predictor = predictor_for(RuntimeOptions.from_fields(args), config, variables, meta,
+                              args.checkpoint)
     run = pipeline.freeze(pipeline.make_pipeline(config, camera, network=predictor.apply), variables)
 """
 
@@ -40,6 +41,31 @@ RUNTIMES = ("jax", "onnxruntime", "openvino")
 PRECISIONS = ("float32", "bfloat16", "int8")
 INSTALL = "pip install -e '.[deploy]'"
 _MODULES = {"onnxruntime": "onnxruntime", "openvino": "openvino"}
+
+
+@dataclasses.dataclass(frozen=True)
+class RuntimeOptions:
+    """Where the network runs: the fields behind :func:`add_runtime_arguments`' flags.
+
+    Attributes:
+      runtime: one of RUNTIMES.
+      precision: one of PRECISIONS; None: the checkpoint's dtype on jax, else float32.
+      calibration: int8: dataset spec of the frames to calibrate on (when none is cached).
+      export_cache: folder of the cached ONNX exports (None: CHECKPOINT/export).
+      runtime_threads: threads of the ONNX runtime (None: all cores).
+    """
+
+    runtime: str = "jax"
+    precision: str | None = None
+    calibration: str | None = None
+    export_cache: str | None = None
+    runtime_threads: int | None = None
+
+    @classmethod
+    def from_fields(cls, source: Any) -> "RuntimeOptions":
+        """The options ``source`` holds under these fields' names (parsed flags, an
+        ``InferOptions``); the ones it lacks take their defaults."""
+        return cls(**{f.name: getattr(source, f.name, f.default) for f in dataclasses.fields(cls)})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,15 +89,17 @@ class Predictor:
 def check_choice(runtime: str, precision: str) -> None:
     """FsjaxError for an unknown or unsupported runtime x precision, or a missing package."""
     if runtime not in RUNTIMES:
-        raise FsjaxError(f"--runtime: must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
+        raise FsjaxError(f"runtime options: field 'runtime' must be one of {', '.join(RUNTIMES)}, "
+                         f"got {runtime!r}")
     if precision not in PRECISIONS:
-        raise FsjaxError(f"--precision: must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+        raise FsjaxError(f"runtime options: field 'precision' must be one of "
+                         f"{', '.join(PRECISIONS)}, got {precision!r}")
     if runtime == "jax" and precision == "int8":
-        raise FsjaxError("--precision int8: runs on --runtime openvino or onnxruntime (the "
-                         "calibrated ONNX export), not on jax")
+        raise FsjaxError("runtime options: field 'precision' int8 runs on runtime openvino or "
+                         "onnxruntime (the calibrated ONNX export), not on jax")
     if runtime == "onnxruntime" and precision == "bfloat16":
-        raise FsjaxError("--precision bfloat16: ONNX Runtime's CPU provider has no bfloat16 "
-                         "convolutions; use --runtime openvino or jax")
+        raise FsjaxError("runtime options: field 'precision' bfloat16: ONNX Runtime's CPU "
+                         "provider has no bfloat16 convolutions; use runtime openvino or jax")
     if runtime != "jax":
         require_package(runtime)
 
@@ -81,7 +109,7 @@ def require_package(runtime: str):
     try:
         return __import__(_MODULES[runtime])
     except ImportError as error:
-        raise FsjaxError(f"--runtime {runtime}: the {_MODULES[runtime]} package is not installed "
+        raise FsjaxError(f"runtime {runtime}: the {_MODULES[runtime]} package is not installed "
                          f"({error}); install it with {INSTALL}") from None
 
 
@@ -189,13 +217,14 @@ def cached_export(checkpoint: Path, config: ModelConfig, variables: Any, step: i
     if path.exists():
         return path
     if precision == "int8" and not calibration:
-        raise FsjaxError(f"--precision int8: no calibrated model at {path}; pass --calibration "
-                         f"SPEC (frames to calibrate on, e.g. camvid:DIR) to make it")
+        raise FsjaxError(f"runtime options: field 'precision' int8: no calibrated model at "
+                         f"{path}; give field 'calibration' (a dataset spec of the frames to "
+                         f"calibrate on, e.g. camvid:DIR) to make it")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise FsjaxError(f"{path.parent}: cannot create the export cache ({error.strerror}); "
-                         f"pass --export-cache DIR") from None
+                         f"give field 'export_cache' (another folder)") from None
     if log:
         log(f"exporting {path.name} (first use of this checkpoint on an ONNX runtime)")
     float_path = cache_path(checkpoint, step, config.size, "float32", cache_dir)
@@ -256,7 +285,8 @@ def build_predictor(runtime: str, precision: str, config: ModelConfig, variables
     if runtime == "jax":
         return jax_predictor(config, precision)
     if checkpoint is None and cache_dir is None:
-        raise FsjaxError(f"--runtime {runtime}: needs a checkpoint (its export is cached there)")
+        raise FsjaxError(f"runtime options: field 'runtime' {runtime} needs a checkpoint (its "
+                         f"export is cached there)")
     if config.dtype != "float32":
         config = dataclasses.replace(config, dtype="float32")  # the export is float32
     path = cached_export(checkpoint, config, variables, step, precision, calibration,
@@ -285,14 +315,20 @@ def add_runtime_arguments(parser) -> None:
                        help="threads of the ONNX runtime (default: all cores)")
 
 
+def predictor_for(options: RuntimeOptions, config: ModelConfig, variables: Any,
+                  meta: dict | None = None, checkpoint: str | Path | None = None,
+                  log: Callable[[str], None] | None = None) -> Predictor:
+    """The predictor ``options`` ask for, for the model of ``checkpoint`` (``meta``: its step)."""
+    step = int((meta or {}).get("step", 0))
+    precision = options.precision or (config.dtype if options.runtime == "jax" else "float32")
+    return build_predictor(options.runtime, precision, config, variables,
+                           Path(checkpoint) if checkpoint else None, step, options.calibration,
+                           Path(options.export_cache) if options.export_cache else None,
+                           options.runtime_threads or os.cpu_count(), log)
+
+
 def predictor_from_args(args, config: ModelConfig, variables: Any, meta: dict | None = None,
                         log: Callable[[str], None] | None = None) -> Predictor:
-    """The predictor the parsed :func:`add_runtime_arguments` flags ask for."""
-    step = int((meta or {}).get("step", 0))
-    precision = args.precision or (config.dtype if args.runtime == "jax" else "float32")
-    cache = getattr(args, "export_cache", None)
-    return build_predictor(args.runtime, precision, config, variables,
-                           Path(args.checkpoint) if getattr(args, "checkpoint", None) else None,
-                           step, getattr(args, "calibration", None),
-                           Path(cache) if cache else None,
-                           getattr(args, "runtime_threads", None) or os.cpu_count(), log)
+    """:func:`predictor_for` the parsed :func:`add_runtime_arguments` flags (and ``checkpoint``)."""
+    return predictor_for(RuntimeOptions.from_fields(args), config, variables, meta,
+                         getattr(args, "checkpoint", None), log)

@@ -578,14 +578,16 @@ def train_and_evaluate(data: str, out_dir: Path, model_config: ModelConfig,
     distributed.check_batch_size(train_config.batch_size, mesh)
     lead = jax.process_index() == 0
     if pretrained and not Path(pretrained).is_file():
-        raise FsjaxError(f"{pretrained}: --pretrained file not found")
+        raise FsjaxError(f"{pretrained}: pretrained file not found")
     if pretrained and init:
-        raise FsjaxError("--init: give either --init CHECKPOINT or --pretrained TFLITE, not both")
+        raise FsjaxError("train: give either init (a checkpoint) or pretrained (a TFLite file), "
+                         "not both")
     if pretrained:
         model_config.require_full_size(f"{pretrained}: the pretrained MobileNetV2")
     if train_config.freeze_backbone and not (pretrained or init or resume):
-        raise FsjaxError("--freeze-backbone keeps the backbone as loaded: give --pretrained TFLITE "
-                         "(or --init CHECKPOINT), else it would stay random")
+        raise FsjaxError("train config: field 'freeze_backbone' keeps the backbone as loaded: "
+                         "give pretrained (a TFLite file) or init (a checkpoint), else it would "
+                         "stay random")
     resuming = resume and checkpoint.check_resume(  # before any dataset is loaded
         out_dir / checkpoint.LAST, model_config, train_config,
         augment_config or AugmentConfig()) is not None
@@ -639,7 +641,7 @@ def _variables_from(folder: str | Path, model_config: ModelConfig) -> dict:
                if k != "dtype" and getattr(model_config, k) != v}
     if differs:
         listed = ", ".join(f"{k}: checkpoint {a!r}, requested {b!r}" for k, (a, b) in differs.items())
-        raise FsjaxError(f"{folder}: --init checkpoint has another model ({listed})")
+        raise FsjaxError(f"{folder}: init checkpoint has another model ({listed})")
     return jax.tree_util.tree_map(jnp.asarray, variables)
 
 

@@ -340,8 +340,8 @@ def test_mesh_shardings_and_batch_checks():
     distributed.check_batch_size(8, mesh)
     with pytest.raises(FsjaxError, match="not divisible by the 4 devices"):
         distributed.check_batch_size(6, SimpleNamespace(shape={"data": 4}))
-    with pytest.raises(FsjaxError, match="--coordinator"):
+    with pytest.raises(FsjaxError, match="'coordinator'"):
         distributed.initialize(coordinator="nohostport", num_processes=2, process_id=0)
-    with pytest.raises(FsjaxError, match="--process-id"):
+    with pytest.raises(FsjaxError, match="'process_id'"):
         distributed.initialize(coordinator="localhost:1", num_processes=2, process_id=5)
     assert distributed.initialize() is False  # nothing asks for several processes

@@ -292,8 +292,8 @@ def test_freezing_a_backbone_that_was_never_loaded_is_refused(tmp_path, capsys):
                "--freeze-backbone"])
     err = capsys.readouterr().err
     assert rc == 2 and err.strip().splitlines() == [
-        "fsjax: error: --freeze-backbone keeps the backbone as loaded: give --pretrained TFLITE "
-        "(or --init CHECKPOINT), else it would stay random"]
+        "fsjax: error: train config: field 'freeze_backbone' keeps the backbone as loaded: give "
+        "pretrained (a TFLite file) or init (a checkpoint), else it would stay random"]
     assert not (tmp_path / "run" / "last").exists()
 
 

@@ -53,7 +53,7 @@ def test_the_default_is_robust():
 
 
 def test_unknown_recipe_and_field_are_errors():
-    with pytest.raises(FsjaxError, match="--recipe must be one of paper, robust"):
+    with pytest.raises(FsjaxError, match="^recipe must be one of paper, robust"):
         recipes.configs("fast", BUDGET)
     with pytest.raises(FsjaxError, match="unknown field"):
         recipes.configs("paper", BUDGET, momentum=0.9)

@@ -173,9 +173,9 @@ def test_eval_and_int8_export_from_the_command_line(tmp_path, checkpoint_dir, ca
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--runtime", "jax", "--precision", "int8"], "runs on --runtime openvino or onnxruntime"),
+    (["--runtime", "jax", "--precision", "int8"], "runs on runtime openvino or onnxruntime"),
     (["--runtime", "onnxruntime", "--precision", "bfloat16"], "no bfloat16"),
-    (["--runtime", "openvino", "--precision", "int8"], "pass --calibration SPEC"),
+    (["--runtime", "openvino", "--precision", "int8"], "give field 'calibration'"),
 ])
 def test_runtime_mistakes_exit_2_with_one_line(argv, message, tmp_path, checkpoint_dir, camvid_subset,
                                                capsys):
@@ -230,3 +230,16 @@ def test_bfloat16_on_a_cpu_without_bfloat16_arithmetic_says_what_it_becomes(monk
     monkeypatch.setattr(runtime, "cpu_flags", lambda: {"avx2"})
     assert "emulated" in runtime.bfloat16_warning("jax", "bfloat16")
     assert "run as float32" in runtime.bfloat16_warning("openvino", "bfloat16")
+
+
+def test_runtime_options_hold_the_flags_fields_and_errors_name_fields():
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    runtime.add_runtime_arguments(parser)
+    options = runtime.RuntimeOptions.from_fields(parser.parse_args(["--runtime-threads", "2"]))
+    assert options == runtime.RuntimeOptions(runtime_threads=2)
+    with pytest.raises(FsjaxError, match="^runtime options: field 'precision' int8 runs on"):
+        runtime.predictor_for(runtime.RuntimeOptions(precision="int8"), ModelConfig(size=32), None)
+    with pytest.raises(FsjaxError, match="^runtime options: field 'runtime' must be one of"):
+        runtime.predictor_for(runtime.RuntimeOptions(runtime="tvm"), ModelConfig(size=32), None)
