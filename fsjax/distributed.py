@@ -9,7 +9,7 @@ devices computes what the one-device run computes (up to float summation order).
 
 Multi-process runs (several GPU hosts, a TPU pod, SLURM) call :func:`initialize` first; each
 process then draws the same global batch indices and transfers only the rows its own devices
-hold (:func:`process_local_batch`), so results do not depend on the process count.
+hold (:func:`fsjax.sharding.process_local_batch`), so results do not depend on the process count.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from fsjax.checks import parse_integer
 from fsjax.errors import FsjaxError
+from fsjax.sharding import local_rows, process_local_batch  # noqa: F401  (re-exported)
 
 DATA = "data"
 
@@ -161,36 +162,6 @@ def put(tree: Any, shardings: Any) -> Any:
         return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
 
     return jax.tree_util.tree_map(place, tree, shardings)
-
-
-def local_rows(sharding: NamedSharding, batch_size: int) -> slice:
-    """The rows of a global batch that this process's devices hold (contiguous on a 1-D mesh)."""
-    indices = sharding.addressable_devices_indices_map((batch_size,)).values()
-    starts = [index[0].start or 0 for index in indices]
-    stops = [batch_size if index[0].stop is None else index[0].stop for index in indices]
-    rows = slice(min(starts), max(stops))
-    if sum(b - a for a, b in zip(starts, stops)) != rows.stop - rows.start:
-        raise ValueError(f"this process's batch rows are not contiguous: {list(zip(starts, stops))}")
-    return rows
-
-
-def process_local_batch(sharding: NamedSharding, images: np.ndarray, labels: np.ndarray,
-                        indices: np.ndarray) -> tuple[jax.Array, jax.Array]:
-    """The global batch ``(images[indices], labels[indices])``, gathering only this process's rows.
-
-    Args:
-      sharding: the batch sharding (leading axis over ``data``).
-      images: ``(N, S, S, 3) uint8`` host frames; labels ``(N, S, S) uint8``.
-      indices: ``(B,) int64`` global batch indices, computed identically in every process.
-
-    Returns:
-      Global ``(B, S, S, 3)`` and ``(B, S, S)`` arrays sharded by ``sharding``.
-    """
-    rows = local_rows(sharding, len(indices))
-    mine = indices[rows]
-    return tuple(jax.make_array_from_process_local_data(sharding, part[mine],
-                                                        (len(indices),) + part.shape[1:])
-                 for part in (images, labels))
 
 
 def to_global(array: np.ndarray, sharding: NamedSharding) -> jax.Array:

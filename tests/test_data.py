@@ -470,3 +470,17 @@ def test_eval_batches_pad_and_mark_validity():
     np.testing.assert_array_equal(batches[2][2], [True, True, False, False])
     valid = np.concatenate([b[1][b[2]] for b in batches])
     np.testing.assert_array_equal(valid, labels)
+
+
+def test_batches_need_not_the_distributed_layer():
+    """fsjax.data.batches sits below fsjax.distributed (which reaches up to fsjax.evaluate)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys, fsjax.data.batches; "
+            "print([m for m in ('fsjax.distributed', 'fsjax.evaluate') if m in sys.modules])")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         check=True)
+    assert out.stdout.strip() == "[]"

@@ -23,6 +23,7 @@ from fsjax import preprocess
 from fsjax.data.dataset import Dataset
 from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
+from fsjax.sharding import process_local_batch
 
 def prepare(dataset: Dataset, size: int, keep: float = preprocess.DEFAULT_KEEP
             ) -> tuple[np.ndarray, np.ndarray]:
@@ -195,7 +196,6 @@ def _device_batch(images, labels, batch_size, seed, sharding, step):
     indices = batch_indices(len(images), batch_size, seed, step)
     if sharding is not None and not getattr(sharding, "is_fully_addressable", True):
         # Multi-process mesh: every process draws the same indices and gathers only its rows.
-        from fsjax.distributed import process_local_batch
         return process_local_batch(sharding, images, labels, indices)
     return jax.device_put((images[indices], labels[indices]), sharding)
 
