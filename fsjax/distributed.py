@@ -23,7 +23,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from fsjax.checks import parse_integer
 from fsjax.errors import FsjaxError
-from fsjax.sharding import local_rows, process_local_batch  # noqa: F401  (re-exported)
+from fsjax.sharding import local_rows, process_local_batch  # re-exported, see __all__
 
 DATA = "data"
 
