@@ -9,7 +9,7 @@ devices computes what the one-device run computes (up to float summation order).
 
 Multi-process runs (several GPU hosts, a TPU pod, SLURM) call :func:`initialize` first; each
 process then draws the same global batch indices and transfers only the rows its own devices
-hold (:func:`process_local_batch`), so results do not depend on the process count.
+hold (:func:`fsjax.sharding.process_local_batch`), so results do not depend on the process count.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from fsjax.checks import parse_integer
 from fsjax.errors import FsjaxError
+from fsjax.sharding import local_rows, process_local_batch  # re-exported, see __all__
 
 DATA = "data"
 
@@ -70,18 +71,19 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
     if not force and all(v is None for v in given) and not _in_managed_cluster():
         return False
     if num_processes is not None and num_processes < 1:
-        raise FsjaxError(f"--num-processes must be >= 1, got {num_processes}")
+        raise FsjaxError(f"distributed: field 'num_processes' must be >= 1, got {num_processes}")
     if process_id is not None and num_processes is not None and not 0 <= process_id < num_processes:
-        raise FsjaxError(f"--process-id must be in [0, {num_processes}), got {process_id}")
+        raise FsjaxError(f"distributed: field 'process_id' must be in [0, {num_processes}), "
+                         f"got {process_id}")
     if coordinator is not None and ":" not in coordinator:
-        raise FsjaxError(f"--coordinator must be HOST:PORT, got {coordinator!r}")
+        raise FsjaxError(f"distributed: field 'coordinator' must be HOST:PORT, got {coordinator!r}")
     try:
         jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
                                    process_id=process_id, initialization_timeout=timeout_s)
     except (ValueError, RuntimeError) as error:
         first = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise FsjaxError(f"jax.distributed could not start ({first}); give --coordinator HOST:PORT, "
-                         f"--num-processes N and --process-id I (or {ENV_COORDINATOR}, "
+        raise FsjaxError(f"jax.distributed could not start ({first}); give coordinator HOST:PORT, "
+                         f"num_processes N and process_id I (or {ENV_COORDINATOR}, "
                          f"{ENV_NUM_PROCESSES}, {ENV_PROCESS_ID})") from error
     return True
 
@@ -160,36 +162,6 @@ def put(tree: Any, shardings: Any) -> Any:
         return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
 
     return jax.tree_util.tree_map(place, tree, shardings)
-
-
-def local_rows(sharding: NamedSharding, batch_size: int) -> slice:
-    """The rows of a global batch that this process's devices hold (contiguous on a 1-D mesh)."""
-    indices = sharding.addressable_devices_indices_map((batch_size,)).values()
-    starts = [index[0].start or 0 for index in indices]
-    stops = [batch_size if index[0].stop is None else index[0].stop for index in indices]
-    rows = slice(min(starts), max(stops))
-    if sum(b - a for a, b in zip(starts, stops)) != rows.stop - rows.start:
-        raise ValueError(f"this process's batch rows are not contiguous: {list(zip(starts, stops))}")
-    return rows
-
-
-def process_local_batch(sharding: NamedSharding, images: np.ndarray, labels: np.ndarray,
-                        indices: np.ndarray) -> tuple[jax.Array, jax.Array]:
-    """The global batch ``(images[indices], labels[indices])``, gathering only this process's rows.
-
-    Args:
-      sharding: the batch sharding (leading axis over ``data``).
-      images: ``(N, S, S, 3) uint8`` host frames; labels ``(N, S, S) uint8``.
-      indices: ``(B,) int64`` global batch indices, computed identically in every process.
-
-    Returns:
-      Global ``(B, S, S, 3)`` and ``(B, S, S)`` arrays sharded by ``sharding``.
-    """
-    rows = local_rows(sharding, len(indices))
-    mine = indices[rows]
-    return tuple(jax.make_array_from_process_local_data(sharding, part[mine],
-                                                        (len(indices),) + part.shape[1:])
-                 for part in (images, labels))
 
 
 def to_global(array: np.ndarray, sharding: NamedSharding) -> jax.Array:
