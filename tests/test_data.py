@@ -322,7 +322,7 @@ def test_spec_errors(tmp_path):
         load_dataset("folder:")
     with pytest.raises(FsjaxError, match="split 'validation'"):
         load_dataset(f"folder:{tmp_path}", "validation")
-    assert set(SCHEMES) == {"folder", "camvid", "nyu", "synthetic", "teacher"}
+    assert set(SCHEMES) == {"folder", "camvid", "nyu", "synthetic", "teacher", "mix"}
 
 
 # --------------------------------------------------------------------------- prepare

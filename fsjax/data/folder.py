@@ -63,10 +63,10 @@ def _resized_to_common_size(groups: list[Dataset], pairs, root: Path, split: str
     labels = np.stack([by_name[name][1] for name in names])
     for array in (frames, labels):
         array.setflags(write=False)
-    resized = len(names) - len(common.names)
-    print(f"folder dataset {root} [{split}]: frames of {len(groups)} sizes; {resized} of "
+    n_resized = len(names) - len(common.names)
+    print(f"folder dataset {root} [{split}]: frames of {len(groups)} sizes; {n_resized} of "
           f"{len(names)} resized to {width}x{height}, the size most of them have", file=sys.stderr)
-    return Dataset(frames, labels, names, f"folder:{root} [{split}, {resized} frames resized "
+    return Dataset(frames, labels, names, f"folder:{root} [{split}, {n_resized} frames resized "
                                           f"to {width}x{height}]")
 
 

@@ -183,14 +183,14 @@ class FrameProcessor:
             msgs.append(("scan", messages.scan_message(
                 ranges, lo, hi, messages.scan_increment(lo, hi, self.n_points), stamp_ns, 0.0,
                 camera.max_range_m, float(out.blur) * self.blur_scale, frame_id=self.frame_id)))
-        free = visualize.free_to_frame(out.free, frame.shape[:2])
+        free = visualize.free_to_frame(out.margin, frame.shape[:2])
         msgs.append(("freespace", messages.image_message(np.where(free, 255, 0).astype(np.uint8),
                                                          stamp_ns, image_frame_id)))
         msgs.append(("grid", messages.grid_message(logodds, c.grid_spec, stamp_ns,
                                                    grid_frame_id or self.frame_id,
                                                    self.thresholds)))
         if self.overlay:
-            picture = visualize.overlay(frame, out.free, out.uv, out.border_valid, out.hit,
+            picture = visualize.overlay(frame, out.margin, out.uv, out.border_valid, out.hit,
                                         size=self.model_config.size)
             msgs.append(("overlay", messages.image_message(picture, stamp_ns, image_frame_id)))
         return Result(msgs, int(valid.sum()), dropped, pipeline_s)
