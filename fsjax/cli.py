@@ -30,7 +30,9 @@ def cmd_info(args) -> int:
     """Print the model configuration, parameter count and FLOPs per frame for each size."""
     from fsjax import info
 
-    report = info.report([_model_config_from_args(args, size) for size in args.size])
+    configs = [_model_config_from_args(args, size) for size in args.size]
+    report = info.report(configs, layers=args.layers or args.time,
+                         repeats=args.repeats if args.time else None)
     print(json.dumps(report, indent=2) if args.json else "\n".join(info.format_report(report)))
     return 0
 
@@ -264,6 +266,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     info = add_command("info", help="model configuration, parameter count and FLOPs")
     _add_model_flags(info, multiple_sizes=True)
+    info.add_argument("--layers", action="store_true",
+                      help="also a table of every stage (backbone blocks, head, pyramid branches, "
+                           "upsampling, aux, decoder, classifier) with its multiply-adds")
+    info.add_argument("--time", action="store_true",
+                      help="with --layers (implied): also each stage's time, jitted alone on the "
+                           "previous stage's output (random weights, batch 1)")
+    info.add_argument("--repeats", type=positive_int, default=20,
+                      help="--time: timed rounds, median reported (default 20)")
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.set_defaults(run=cmd_info)
 

@@ -19,7 +19,6 @@ Parameter names are stable (``backbone/block_3/depthwise/conv/kernel`` ...) beca
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import os
 from typing import Any, Callable, NamedTuple, Sequence
@@ -414,38 +413,39 @@ def count_params(params) -> int:
     return int(sum(np.prod(p.shape) for p in jax.tree_util.tree_leaves(params)))
 
 
-@dataclasses.dataclass
-class _MacCounter:
-    macs: int = 0
-
-
-def count_flops(config: ModelConfig) -> int:
-    """FLOPs of one frame's forward pass (2 x multiply-adds of every conv), counted from shapes.
+def layer_macs(config: ModelConfig) -> dict[str, int]:
+    """Multiply-adds of one frame's forward pass, per convolution: ``{module path: MACs}`` in
+    the order the network runs them (``"backbone/block_3/expand/conv"``, ``"pyramid/fuse"``,
+    ``"upsample_logits"`` ...), counted from shapes.
 
     Transposed convolutions count only the kernel taps that meet real input pixels
     (each input pixel scatters a kh x kw x C_out patch), which is how the paper's
     4.4 G multiply-adds are counted. Element-wise ops (batch norm, activations) are not
     counted. Runs under ``jax.eval_shape``: nothing is compiled.
     """
-    counter = _MacCounter()
+    macs: dict[str, int] = {}
 
     def interceptor(next_fun: Callable, args, kwargs, context):
         out = next_fun(*args, **kwargs)
         module = context.module
         if context.method_name != "__call__":
             return out
-        x = args[0]
+        x, path = args[0], "/".join(module.path)
         if isinstance(module, Upsample4):
-            counter.macs += int(np.prod(x.shape[:-1])) * 8 * 8 * x.shape[-1] * module.features
+            macs[path] = int(np.prod(x.shape[:-1])) * 8 * 8 * x.shape[-1] * module.features
         elif isinstance(module, Conv):
-            counter.macs += int(np.prod(out.shape)) * module.kernel_size ** 2 * x.shape[-1]
+            macs[path] = int(np.prod(out.shape)) * module.kernel_size ** 2 * x.shape[-1]
         elif isinstance(module, DepthwiseConv):
-            counter.macs += int(np.prod(out.shape)) * module.kernel_size ** 2
+            macs[path] = int(np.prod(out.shape)) * module.kernel_size ** 2
         return out
 
     image, aux = input_shapes(config)
-    model = FreespaceNet(config)
-    variables = abstract_variables(config)
-    with nn.intercept_methods(interceptor):
-        jax.eval_shape(model.apply, variables, image, aux)
-    return 2 * counter.macs
+    with nn.intercept_methods(interceptor):  # init runs the forward pass once: one trace
+        jax.eval_shape(FreespaceNet(config).init, jax.random.PRNGKey(0), image, aux)
+    return macs
+
+
+def count_flops(config: ModelConfig) -> int:
+    """FLOPs of one frame's forward pass: 2 x the multiply-adds of every conv
+    (:func:`layer_macs`), counted from shapes; nothing is compiled."""
+    return 2 * sum(layer_macs(config).values())

@@ -96,13 +96,17 @@ def test_runtime_quick_tables(tmp_path, capsys):
 
 
 def test_stage_times_chain_reproduces_the_network(capsys):
+    from fsjax import stages
+    from fsjax.config import ModelConfig
+
     stage_times = load("stage_times")
     assert stage_times.main(["--size", "32", "--repeats", "2", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["max_abs_diff"] <= 1e-4  # the stages, chained, are the network
-    assert list(result["ms"]) == ["backbone", "head", "pyramid", "upsample_features", "aux branch",
-                                  "concatenate", "decoder_conv", "classifier+upsample", "whole network"]
-    assert all(ms > 0 for ms in result["ms"].values())
+    assert [r["stage"] for r in result["layers"]] == [s.name for s in stages.stages(ModelConfig(size=32))]
+    assert all(r["ms"] > 0 for r in result["layers"]) and result["network_ms"] > 0
+    assert stage_times.main(["--size", "32", "--repeats", "1"]) == 0
+    assert "| pyramid/branch_d4 |" in capsys.readouterr().out
     assert stage_times.main(["--size", "33"]) == 2
     assert "size" in capsys.readouterr().err
 
