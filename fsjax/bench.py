@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fsjax import model as model_lib, runtime as runtime_lib
-from fsjax.config import CameraConfig, ModelConfig, TrainConfig
+from fsjax.config import CameraConfig, ModelConfig, TrainConfig, to_dict
 
 Callback = Callable[[dict], None]
 
@@ -198,13 +198,15 @@ class Peer:
     ``make(config, variables, batch)`` returns a zero-argument callable that runs one
     forward pass (task "inference") or one training step (task "train") and waits for it,
     or raises :class:`PeerUnavailable` (or any exception) with the reason it cannot run.
-    ``dtype`` is the fsjax dtype its figures compare with.
+    ``dtype`` is the fsjax dtype its figures compare with. ``network`` names the network when
+    it is not fsjax's (its rows then get no fsjax/peer ratio and count in no target).
     """
 
     name: str
     task: str
     dtype: str
     make: Callable[[ModelConfig, Any, int], Callable[[], Any]]
+    network: str = ""
 
 
 class PeerUnavailable(RuntimeError):
@@ -212,7 +214,8 @@ class PeerUnavailable(RuntimeError):
 
 
 def _peer_row(peer: Peer, config: ModelConfig, batch: int) -> dict:
-    return {"task": peer.task, "impl": peer.name, "size": config.size, "batch": batch, "dtype": peer.dtype}
+    row = {"task": peer.task, "impl": peer.name, "size": config.size, "batch": batch, "dtype": peer.dtype}
+    return {**row, "network": peer.network} if peer.network else row
 
 
 def _skipped(error: Exception) -> str:
@@ -249,13 +252,13 @@ def bench_with_peers(task: str, fsjax_run: Callable[[], Any], peers: Sequence[Pe
 
 
 def add_ratios(rows: Sequence[dict]) -> None:
-    """Give every peer row ``ratio`` = fsjax time / peer time for the same task, size, batch
-    and dtype (below 1: fsjax is faster), in place."""
+    """Give every peer row of fsjax's network ``ratio`` = fsjax time / peer time for the same
+    task, size, batch and dtype (below 1: fsjax is faster), in place."""
     ours = {(r["task"], r["size"], r["batch"], r["dtype"]): r["median_ms"]
             for r in rows if r["impl"] == "fsjax" and "median_ms" in r}
     for r in rows:
         key = (r["task"], r["size"], r["batch"], r["dtype"])
-        if not r["impl"].startswith("fsjax") and "median_ms" in r and key in ours:
+        if not r["impl"].startswith("fsjax") and "median_ms" in r and "network" not in r and key in ours:
             r["ratio"] = ours[key] / r["median_ms"]
 
 
@@ -290,10 +293,11 @@ def deploy_impl(runtime: str) -> str:
 
 
 def runtime_models(config: ModelConfig, variables, runtimes: Sequence[tuple[str, str]], folder: str,
-                   calibration_frames: int = 4) -> tuple[dict, dict]:
+                   calibration_frames: int = 4, progress: Callable[[str], None] | None = None) -> tuple[dict, dict]:
     """``({(runtime, precision): ONNX path}, {(runtime, precision): why skipped})`` for the
     non-JAX pairs: fsjax's own export of ``variables`` and its int8 calibrated on random frames
-    (random weights: only speed is measured)."""
+    (only speed is measured); ``progress`` hears of each export before it starts."""
+    say = progress or (lambda message: None)
     from pathlib import Path
 
     from fsjax import export
@@ -304,11 +308,13 @@ def runtime_models(config: ModelConfig, variables, runtimes: Sequence[tuple[str,
         try:
             runtime_lib.check_choice(*pair)
             if not base.exists():
+                say(f"size {config.size}: exporting ONNX")
                 export.write(base, export.export_onnx(config, variables).SerializeToString())
             path = base
             if pair[1] == "int8":
                 path = base.with_name(f"fsjax-{config.size}-int8.onnx")
                 if not path.exists():
+                    say(f"size {config.size}: int8 quantization, calibrated on {calibration_frames} frames")
                     frames = np.random.default_rng(0).integers(
                         0, 256, (calibration_frames, config.size, config.size, 3), np.uint8)
                     export.write(path, export.quantize_onnx(base.read_bytes(), config, frames))
@@ -319,7 +325,8 @@ def runtime_models(config: ModelConfig, variables, runtimes: Sequence[tuple[str,
 
 
 def bench_deploy_case(config: ModelConfig, variables, dtypes: Sequence[str], runtimes, peers: Sequence[Peer],
-                      repeats: int, folder: str, threads: int | None = None) -> list[dict]:
+                      repeats: int, folder: str, threads: int | None = None,
+                      progress: Callable[[str], None] | None = None) -> list[dict]:
     """Batch 1, one size: fsjax on JAX (each dtype), fsjax on each (runtime, precision) and
     every inference peer (any dtype), all timed interleaved in one :func:`time_fns` run."""
     batch = 1
@@ -329,7 +336,7 @@ def bench_deploy_case(config: ModelConfig, variables, dtypes: Sequence[str], run
         runs[f"fsjax/{dtype}"] = inference_runner(dataclasses.replace(config, dtype=dtype), variables, batch)
         rows[f"fsjax/{dtype}"] = {"task": "inference", "impl": "fsjax", "size": config.size, "batch": batch,
                                   "dtype": dtype, "runtime": "jax"}
-    paths, skipped = runtime_models(config, variables, runtimes, folder)
+    paths, skipped = runtime_models(config, variables, runtimes, folder, progress=progress)
     image, aux = random_inputs(config, batch)
     inputs = (image,) + ((aux,) if config.aux else ())
     for pair in runtimes:
@@ -366,7 +373,8 @@ def bench_deploy_case(config: ModelConfig, variables, dtypes: Sequence[str], run
 
 
 def bench_pipelines(config: ModelConfig, variables, dtypes: Sequence[str], runtimes, repeats: int,
-                    folder: str, threads: int | None = None) -> list[dict]:
+                    folder: str, threads: int | None = None,
+                    progress: Callable[[str], None] | None = None) -> list[dict]:
     """The whole chain (uint8 480x640 frame -> 3D points, batch 1) with the network on JAX
     (each dtype) and on each (runtime, precision), timed interleaved; frames/s in ``per_s``."""
     from fsjax import pipeline
@@ -375,7 +383,7 @@ def bench_pipelines(config: ModelConfig, variables, dtypes: Sequence[str], runti
     frames = jnp.asarray(np.random.default_rng(0).integers(0, 256, (1, camera.height, camera.width, 3),
                                                            np.uint8))
     predictors = {("jax", d): runtime_lib.jax_predictor(config, d) for d in dtypes}
-    paths, skipped = runtime_models(config, variables, runtimes, folder)
+    paths, skipped = runtime_models(config, variables, runtimes, folder, progress=progress)
     for pair, path in paths.items():
         predictors[pair] = runtime_lib.onnx_predictor(path, config, *pair, threads or os.cpu_count())
     runs = {}
@@ -399,7 +407,7 @@ def _deploy_targets(rows: Sequence[dict]) -> list[dict]:
     for size in sorted({r["size"] for r in timed if "runtime" in r and r["runtime"] != "jax"}):
         case = [r for r in timed if r["size"] == size]
         ours = [r for r in case if r["impl"].startswith("fsjax")]
-        theirs = [r for r in case if not r["impl"].startswith("fsjax")]
+        theirs = [r for r in case if not r["impl"].startswith("fsjax") and "network" not in r]
         if ours and theirs:
             best, peer = min(ours, key=lambda r: r["median_ms"]), min(theirs, key=lambda r: r["median_ms"])
             ratio = best["median_ms"] / peer["median_ms"]
@@ -418,7 +426,9 @@ def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (
               dtypes: Sequence[str] = ("float32", "bfloat16"), repeats: int = 10,
               train_size: int | None = 224, train_batch: int = 8, pipeline: bool = True,
               peers: Sequence[Peer] = (), max_pixels: int | None = None,
-              on_result: Callback | None = None, runtimes: Sequence[tuple[str, str]] = ()) -> dict:
+              on_result: Callback | None = None, runtimes: Sequence[tuple[str, str]] = (),
+              config: ModelConfig | None = None, variables=None,
+              on_progress: Callable[[str], None] | None = None) -> dict:
     """The benchmark suite: inference at each size x batch x dtype, training throughput,
     border + projection, the full pipeline, and each peer on the same tasks.
 
@@ -433,7 +443,11 @@ def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (
       on_result: called with each row as it is measured.
       runtimes: (runtime, precision) pairs of :mod:`fsjax.runtime` (e.g. :data:`DEPLOY`): at
         batch 1 they are timed with fsjax's JAX rows and *all* inference peers in one
-        interleaved run (:func:`bench_deploy_case`), and the pipeline once per runtime.
+        interleaved run (:func:`bench_deploy_case`), and the pipeline once per runtime. Without
+        runtimes, batch 1 is that run too when a peer's dtype is none of ``dtypes`` (int8).
+      config: the architecture timed, at each size and dtype (default ``ModelConfig()``, the
+        paper's); ``variables`` its weights (default: random, seed 0), e.g. a checkpoint's.
+      on_progress: called with a line naming each case before it starts.
     Returns:
       ``{"machine", "settings", "results": [row, ...], "targets": check_targets(rows)}``; a row has
       ``task, impl, size, batch, dtype`` and either ``median_ms, min_ms, compile_s, runs,
@@ -443,6 +457,15 @@ def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (
 
     rows: list[dict] = []
     folder = tempfile.mkdtemp(prefix="fsjax-bench-")
+    base = config or ModelConfig()
+    say = on_progress or (lambda message: None)
+
+    def at(size: int, **fields) -> tuple[ModelConfig, Any]:
+        sized = dataclasses.replace(base, size=size, **fields)
+        if variables is not None:
+            return sized, variables
+        say(f"size {size}: random weights")  # the jitted init takes a while at full size
+        return sized, model_lib.init_variables(sized, jax.random.PRNGKey(0))
 
     def record(row):
         rows.append(row)
@@ -450,39 +473,45 @@ def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (
         if on_result is not None:
             on_result(row)
 
+    inference_peers = [p for p in peers if p.task == "inference"]
+    deploy = bool(runtimes) or any(p.dtype not in dtypes for p in inference_peers)
     for size in sizes:
-        variables = model_lib.init_variables(ModelConfig(size=size), jax.random.PRNGKey(0))
-        if runtimes and 1 in batches and (max_pixels is None or size * size <= max_pixels):
-            inference_peers = [p for p in peers if p.task == "inference"]
-            for row in bench_deploy_case(ModelConfig(size=size), variables, dtypes, runtimes, inference_peers,
-                                         repeats, folder):
+        sized, weights = at(size, dtype="float32")
+        if deploy and 1 in batches and (max_pixels is None or size * size <= max_pixels):
+            say(f"inference {size} b1: fsjax {'/'.join(dtypes)}, {len(runtimes)} runtimes, "
+                f"{len(inference_peers)} peers, interleaved")
+            for row in bench_deploy_case(sized, weights, dtypes, runtimes, inference_peers, repeats, folder,
+                                         progress=say):
                 record(row)
         for dtype in dtypes:
-            config = ModelConfig(size=size, dtype=dtype)
+            case = dataclasses.replace(sized, dtype=dtype)
             for batch in batches:
-                if (max_pixels is not None and batch * size * size > max_pixels) or (runtimes and batch == 1):
+                if (max_pixels is not None and batch * size * size > max_pixels) or (deploy and batch == 1):
                     continue
-                case_peers = [p for p in peers if p.task == "inference" and p.dtype == dtype]
-                for row in bench_with_peers("inference", inference_runner(config, variables, batch), case_peers,
-                                            config, variables, batch, repeats):
+                case_peers = [p for p in inference_peers if p.dtype == dtype]
+                say(f"inference {size} b{batch} {dtype}: fsjax and {len(case_peers)} peers")
+                for row in bench_with_peers("inference", inference_runner(case, weights, batch), case_peers,
+                                            case, weights, batch, repeats):
                     record(row)
     if train_size is not None:
-        config = ModelConfig(size=train_size)
-        variables = model_lib.init_variables(config, jax.random.PRNGKey(0))
+        case, weights = at(train_size)
         case_peers = [p for p in peers if p.task == "train"]
-        for row in bench_with_peers("train", train_runner(config, variables, train_batch), case_peers,
-                                    config, variables, train_batch, repeats):
+        say(f"train {train_size} b{train_batch}: fsjax and {len(case_peers)} peers")
+        for row in bench_with_peers("train", train_runner(case, weights, train_batch), case_peers,
+                                    case, weights, train_batch, repeats):
             record(row)
     if pipeline:
-        config = ModelConfig(size=sizes[0])
-        variables = model_lib.init_variables(config, jax.random.PRNGKey(0))
+        case, weights = at(sizes[0])
+        say(f"pipeline {sizes[0]} b1" + (f": JAX and {len(runtimes)} runtimes" if runtimes else ""))
         if runtimes:
-            for row in bench_pipelines(config, variables, dtypes, runtimes, repeats, folder):
+            for row in bench_pipelines(case, weights, dtypes, runtimes, repeats, folder, progress=say):
                 record(row)
         else:
-            record(bench_pipeline(config, variables, 1, repeats))
-        record(bench_border(config, 1, repeats))
-    settings = {"repeats": repeats, "threads": os.cpu_count(),
+            record(bench_pipeline(case, weights, 1, repeats))
+        say(f"border+projection {sizes[0]} b1")
+        record(bench_border(case, 1, repeats))
+    settings = {"repeats": repeats, "threads": os.cpu_count(), "model": to_dict(base),
+                "weights": "given" if variables is not None else "random (seed 0)",
                 "timing": "median of repeats after a first (compile) call; block_until_ready; "
                           "fsjax and its peers interleaved, one run each per round"}
     return {"machine": machine_info(), "settings": settings, "results": rows, "targets": check_targets(rows)}
@@ -498,6 +527,8 @@ def format_row(row: dict) -> str:
         text += f"  {row['per_frame_ms']:.2f} ms/frame"
     if "ratio" in row:
         text += f"  fsjax/peer {row['ratio']:.2f}x"
+    if "network" in row:
+        text += f"  (another network: {row['network']})"
     return text
 
 
@@ -508,7 +539,7 @@ def header_lines(threads: int, repeats: int) -> list[str]:
             f"{' '.join(machine['cpu_features'])})",
             "versions: " + ", ".join(f"{k} {v}" for k, v in machine["versions"].items()),
             f"threads: XLA uses all {threads} cores; torch.set_num_threads({threads}); onnxruntime "
-            f"intra_op_num_threads={threads}. Median of {repeats} runs after a first (compile) call; "
+            f"intra_op_num_threads={threads}; TFLite XNNPACK num_threads={threads}. Median of {repeats} runs after a first (compile) call; "
             f"ratio = fsjax time / peer time (below 1: fsjax faster)"]
 
 

@@ -137,15 +137,28 @@ def cmd_bench(args) -> int:
     from fsjax.peers import load_peers
 
     threads = os.cpu_count() or 1
-    peers, notes = ([], ["peers: off (--no-peers)"]) if args.no_peers else load_peers(threads, args.peers)
+    config = variables = None
+    if args.checkpoint:
+        from fsjax import export
+        config, variables = export.load_variables(Path(args.checkpoint))
+    peers, notes = (([], ["peers: off (--no-peers)"]) if args.no_peers
+                    else load_peers(threads, args.peers, peer_model=args.peer_model))
+    if config is not None:
+        notes.append(f"model: {args.checkpoint} (its architecture and weights, at each --size): "
+                     + ", ".join(f"{k} {v}" for k, v in vars(config).items() if k != "size"))
     out = sys.stderr if args.json else sys.stdout
     print("\n".join(bench.header_lines(threads, args.repeats) + notes), file=out)
+    started = time.perf_counter()
     result = bench.run_suite(sizes=args.size, batches=args.batch_size, dtypes=args.dtype,
                              repeats=args.repeats,
                              train_size=None if args.no_train else args.train_size,
                              train_batch=args.train_batch_size, pipeline=not args.no_pipeline, peers=peers,
                              max_pixels=args.max_pixels, runtimes=() if args.no_runtimes else bench.DEPLOY,
-                             on_result=lambda row: print(bench.format_row(row), file=out, flush=True))
+                             config=config, variables=variables,
+                             on_result=lambda row: print(bench.format_row(row), file=out, flush=True),
+                             on_progress=lambda line: print(
+                                 f"fsjax bench [{time.perf_counter() - started:6.0f} s] {line}",
+                                 file=sys.stderr, flush=True))
     result["notes"] = notes
     print("\n".join(bench.format_target(check) for check in result["targets"]), file=out)
     if args.json:
@@ -376,6 +389,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="skip fsjax on ONNX Runtime / OpenVINO (default: timed at batch 1 with JAX and the peers)")
     be.add_argument("--peers", nargs="+", choices=PEER_NAMES, metavar="NAME",
                     help=f"only these peers: {' '.join(PEER_NAMES)}")
+    be.add_argument("--checkpoint", metavar="RUN",
+                    help="time this `fsjax train --out` folder's network (its architecture and "
+                         "weights, at each --size) instead of random weights of the paper's")
+    be.add_argument("--peer-model", metavar="TFLITE",
+                    help="the deeplabv3-tflite peer's file (default: deeplabv3_mnv2_ade20k_int8.tflite "
+                         "in $FSJAX_ASSETS, ./ or ~/.cache/fsjax/); its input is fixed: timed at "
+                         "--size 512, batch 1 only")
     be.add_argument("--max-pixels", type=positive_int, help="skip inference cases with batch*size^2 above this")
     be.add_argument("--json", action="store_true", help="print one JSON object (progress on stderr)")
     be.set_defaults(run=cmd_bench)

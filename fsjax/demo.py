@@ -27,18 +27,22 @@ PRETRAINED_URL = ("https://github.com/google-coral/test_data/raw/master/"
                   "mobilenet_v2_1.0_224_quant.tflite")
 
 
-def find_pretrained(explicit: str | Path | None = None) -> Path | None:
-    """The ImageNet TFLite file: ``explicit`` (--pretrained), else ``$FSJAX_ASSETS/<name>``,
+def find_asset(name: str, explicit: str | Path | None = None, flag: str = "--pretrained") -> Path | None:
+    """The file ``name``: ``explicit`` (given with ``flag``), else ``$FSJAX_ASSETS/<name>``,
     ``./<name>``, ``~/.cache/fsjax/<name>``; None when there is none. Nothing outside those is
     searched."""
     if explicit:
         if not Path(explicit).is_file():
-            raise FsjaxError(f"{explicit}: --pretrained file not found")
+            raise FsjaxError(f"{explicit}: {flag} file not found")
         return Path(explicit)
     assets = os.environ.get("FSJAX_ASSETS")
-    candidates = [Path(assets) / PRETRAINED_NAME if assets else None, Path(PRETRAINED_NAME),
-                  Path.home() / ".cache" / "fsjax" / PRETRAINED_NAME]
+    candidates = [Path(assets) / name if assets else None, Path(name), Path.home() / ".cache" / "fsjax" / name]
     return next((c for c in candidates if c is not None and c.is_file()), None)
+
+
+def find_pretrained(explicit: str | Path | None = None) -> Path | None:
+    """The ImageNet TFLite file (:func:`find_asset` of :data:`PRETRAINED_NAME`, ``--pretrained``)."""
+    return find_asset(PRETRAINED_NAME, explicit, "--pretrained")
 
 
 def run(out: str | Path, quick: bool = False, seed: int = 0,

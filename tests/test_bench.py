@@ -184,3 +184,53 @@ def test_torch_train_step_equals_fsjax_train_step(torch_peer, aux, pyramid):
     np.testing.assert_allclose(torch_norm64, norm64, rtol=1e-6)
     for norm in (norm32, float(metrics["grad_norm"])):
         np.testing.assert_allclose(norm, norm64, rtol=0.02)
+
+
+def test_deeplab_tflite_peer_runs_one_frame_at_its_own_size(assets_dir):
+    require_module("ai_edge_litert")
+    from fsjax.errors import FsjaxError
+    from fsjax.peers import PEER_NAMES, deeplab_tflite
+
+    (peer,) = deeplab_tflite.peers(2, peer_model=assets_dir / deeplab_tflite.MODEL_NAME)
+    assert peer.name in PEER_NAMES and peer.network
+    classes = peer.make(ModelConfig(size=512), None, 1)()
+    assert classes.shape == (1, 512, 512) and classes.dtype == np.int32
+    assert 0 <= classes.min() and classes.max() < 32  # ADE20K's 32 classes
+    with pytest.raises(bench.PeerUnavailable, match="size 512, batch 1 only"):
+        peer.make(ModelConfig(size=224), None, 1)
+    with pytest.raises(FsjaxError, match="--peer-model"):
+        deeplab_tflite.peers(2, peer_model=assets_dir / "absent.tflite")
+
+
+def test_another_networks_peer_gets_no_ratio_and_no_target():
+    rows = [{"task": "inference", "impl": "fsjax", "size": 512, "batch": 1, "dtype": "int8", "median_ms": 30.0,
+             "runtime": "jax"},
+            {"task": "inference", "impl": "fsjax-onnxruntime", "size": 512, "batch": 1, "dtype": "int8",
+             "median_ms": 20.0, "runtime": "onnxruntime"},
+            {"task": "inference", "impl": "deeplabv3-tflite", "size": 512, "batch": 1, "dtype": "int8",
+             "median_ms": 10.0, "per_s": 100.0, "compile_s": 1.0, "network": "DeepLab"}]
+    bench.add_ratios(rows)
+    assert "ratio" not in rows[2] and "another network: DeepLab" in bench.format_row(rows[2])
+    assert not [c for c in bench.check_targets(rows) if "deeplab" in c["peer"]]
+
+
+def test_cli_bench_times_a_checkpoints_own_network_and_says_which_case(tmp_path, capsys, monkeypatch):
+    from helpers import SMALL, random_variables, write_checkpoint
+
+    variables = random_variables(SMALL, seed=4)
+    folder = write_checkpoint(tmp_path / "run", SMALL, variables)
+    seen = []
+    runner = bench.inference_runner
+    monkeypatch.setattr(bench, "inference_runner",
+                        lambda config, weights, batch: seen.append((config, weights)) or runner(config, weights, batch))
+    assert cli.main(["bench", "--checkpoint", str(folder), "--size", "32", "--batch-size", "1", "--dtype",
+                     "float32", "--repeats", "2", "--no-train", "--no-pipeline", "--no-peers", "--no-runtimes",
+                     "--json"]) == 0
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
+    assert result["settings"]["model"]["width"] == SMALL.width and result["settings"]["weights"] == "given"
+    ((config, weights),) = seen
+    assert config == SMALL
+    np.testing.assert_array_equal(np.asarray(weights["params"]["classifier"]["kernel"]),
+                                  variables["params"]["classifier"]["kernel"])
+    assert "inference 32 b1 float32" in captured.err and "fsjax bench [" in captured.err

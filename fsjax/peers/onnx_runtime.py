@@ -22,7 +22,7 @@ def _make(threads: int):
     return make
 
 
-def peers(threads: int):
+def peers(threads: int, **_options):
     """The ONNX Runtime peer, with ``threads`` intra-op threads."""
     import onnxruntime  # noqa: F401  (fail here, with the reason, when it is absent)
 

@@ -74,7 +74,7 @@ def _make(precision: str, threads: int):
     return make
 
 
-def peers(threads: int):
+def peers(threads: int, **_options):
     """OpenVINO on the NCHW export at float32, bfloat16 and int8, with ``threads`` threads."""
     import openvino  # noqa: F401  (fail here, with the reason, when it is absent)
     import torch  # noqa: F401

@@ -241,7 +241,7 @@ def train_step(net: FreespaceNetTorch, optimizer, image, aux, labels) -> tuple[t
     return loss.detach(), norm
 
 
-def peers(threads: int):
+def peers(threads: int, **_options):
     """The PyTorch peers, with torch using ``threads`` intra-op threads."""
     from fsjax.bench import Peer
 
