@@ -223,8 +223,21 @@ def _skipped(error: Exception) -> str:
     return f"{type(error).__name__}: {message}"[:300]
 
 
+def _start(peer: Peer, config: ModelConfig, variables, batch: int,
+           progress: Callable[[str], None] | None) -> tuple[Callable[[], Any], float]:
+    """``(run, first call s)`` of ``peer`` on one case: built and called once, so that it fails
+    here, not in the middle of the timed rounds."""
+    if progress is not None:
+        progress(f"{peer.task} {config.size} b{batch}: starting {peer.name} {peer.dtype}")
+    run = peer.make(config, variables, batch)
+    start = time.perf_counter()
+    jax.block_until_ready(run())
+    return run, time.perf_counter() - start
+
+
 def bench_with_peers(task: str, fsjax_run: Callable[[], Any], peers: Sequence[Peer], config: ModelConfig,
-                     variables, batch: int, repeats: int) -> list[dict]:
+                     variables, batch: int, repeats: int,
+                     progress: Callable[[str], None] | None = None) -> list[dict]:
     """fsjax and every peer of ``task`` on one case, timed interleaved (:func:`time_fns`):
     the fsjax row first, then one row per peer (``skipped`` where it cannot build or run)."""
     runs: dict[str, Callable[[], Any]] = {"fsjax": fsjax_run}
@@ -232,11 +245,7 @@ def bench_with_peers(task: str, fsjax_run: Callable[[], Any], peers: Sequence[Pe
     first_call_s: dict[str, float] = {}
     for peer in peers:
         try:
-            run = peer.make(config, variables, batch)
-            start = time.perf_counter()
-            jax.block_until_ready(run())  # fails here, not in the middle of the timed rounds
-            first_call_s[peer.name] = time.perf_counter() - start
-            runs[peer.name] = run
+            runs[peer.name], first_call_s[peer.name] = _start(peer, config, variables, batch, progress)
         except Exception as error:  # report and carry on: one broken peer must not stop the suite
             skipped[peer.name] = _skipped(error)
     timings = time_fns(runs, repeats)
@@ -292,8 +301,14 @@ def deploy_impl(runtime: str) -> str:
     return "fsjax" if runtime == "jax" else f"fsjax-{runtime}"
 
 
+# Random frames the benchmark's int8 graphs are calibrated on: only their speed is measured,
+# which the ranges do not change, and each frame costs an unoptimised float run (seconds at 512).
+BENCH_CALIBRATION_FRAMES = 1
+
+
 def runtime_models(config: ModelConfig, variables, runtimes: Sequence[tuple[str, str]], folder: str,
-                   calibration_frames: int = 4, progress: Callable[[str], None] | None = None) -> tuple[dict, dict]:
+                   calibration_frames: int = BENCH_CALIBRATION_FRAMES,
+                   progress: Callable[[str], None] | None = None) -> tuple[dict, dict]:
     """``({(runtime, precision): ONNX path}, {(runtime, precision): why skipped})`` for the
     non-JAX pairs: fsjax's own export of ``variables`` and its int8 calibrated on random frames
     (only speed is measured); ``progress`` hears of each export before it starts."""
@@ -314,10 +329,10 @@ def runtime_models(config: ModelConfig, variables, runtimes: Sequence[tuple[str,
             if pair[1] == "int8":
                 path = base.with_name(f"fsjax-{config.size}-int8.onnx")
                 if not path.exists():
-                    say(f"size {config.size}: int8 quantization, calibrated on {calibration_frames} frames")
+                    say(f"size {config.size}: int8 quantization, calibrated on {calibration_frames} random frame(s)")
                     frames = np.random.default_rng(0).integers(
                         0, 256, (calibration_frames, config.size, config.size, 3), np.uint8)
-                    export.write(path, export.quantize_onnx(base.read_bytes(), config, frames))
+                    export.write(path, export.quantize_onnx(base.read_bytes(), config, frames, progress=progress))
             paths[pair] = path
         except Exception as error:  # one runtime missing must not stop the suite
             skipped[pair] = _skipped(error)
@@ -353,11 +368,7 @@ def bench_deploy_case(config: ModelConfig, variables, dtypes: Sequence[str], run
         key = f"{peer.name}/{peer.dtype}"
         rows[key] = _peer_row(peer, config, batch)
         try:
-            run = peer.make(config, variables, batch)
-            start = time.perf_counter()
-            jax.block_until_ready(run())
-            first_call_s[key] = time.perf_counter() - start
-            runs[key] = run
+            runs[key], first_call_s[key] = _start(peer, config, variables, batch, progress)
         except Exception as error:
             rows[key]["skipped"] = _skipped(error)
     timings = time_fns(runs, repeats)
@@ -491,14 +502,14 @@ def run_suite(sizes: Sequence[int] = (224, 512, 768), batches: Sequence[int] = (
                 case_peers = [p for p in inference_peers if p.dtype == dtype]
                 say(f"inference {size} b{batch} {dtype}: fsjax and {len(case_peers)} peers")
                 for row in bench_with_peers("inference", inference_runner(case, weights, batch), case_peers,
-                                            case, weights, batch, repeats):
+                                            case, weights, batch, repeats, progress=say):
                     record(row)
     if train_size is not None:
         case, weights = at(train_size)
         case_peers = [p for p in peers if p.task == "train"]
         say(f"train {train_size} b{train_batch}: fsjax and {len(case_peers)} peers")
         for row in bench_with_peers("train", train_runner(case, weights, train_batch), case_peers,
-                                    case, weights, train_batch, repeats):
+                                    case, weights, train_batch, repeats, progress=say):
             record(row)
     if pipeline:
         case, weights = at(sizes[0])

@@ -136,7 +136,8 @@ def calibration_frames(spec: str, count: int = CALIBRATION_FRAMES, split: str = 
 CALIBRATION_METHODS = ("minmax", "percentile")
 
 
-def quantize_onnx(float_model: bytes, config: ModelConfig, frames, method: str = "minmax") -> bytes:
+def quantize_onnx(float_model: bytes, config: ModelConfig, frames, method: str = "minmax",
+                  progress: Callable[[str], None] | None = None) -> bytes:
     """Calibrated int8 ONNX (QDQ) of a float32 :func:`export_onnx` model (bytes).
 
     The quantizer is ONNX Runtime's static quantization (``quantize_static``): int8 weights
@@ -148,6 +149,10 @@ def quantize_onnx(float_model: bytes, config: ModelConfig, frames, method: str =
     NNCF's own output, measured); NNCF 3.4's ONNX output fails ONNX Runtime 1.32's QDQ fusion
     ("output_dtype INT8 does not match y_zero_point type UINT8"), so one artifact could not
     serve both.
+
+    Calibration runs the float graph, unoptimised, once per frame: its cost grows with the
+    frame count times S² (at 512 about half of the quantization's time), the rest does not.
+    ``progress`` hears of each calibration frame as ONNX Runtime takes it.
     """
     import tempfile
 
@@ -161,20 +166,21 @@ def quantize_onnx(float_model: bytes, config: ModelConfig, frames, method: str =
         raise FsjaxError(f"calibration method: must be one of {', '.join(CALIBRATION_METHODS)}, "
                          f"got {method!r}")
 
-    feeds = []
-    for frame in np.asarray(frames, np.uint8):
-        image, aux = preprocess.preprocess(jnp.asarray(frame[None]), config.size)
-        feed = {"image": np.asarray(image, np.float32)}
-        if config.aux:
-            feed["aux"] = np.asarray(aux, np.float32)
-        feeds.append(feed)
+    # one jitted call for all frames: eager, each frame paid for its ops' dispatch and compiles
+    images, auxes = jax.jit(preprocess.preprocess, static_argnums=1)(jnp.asarray(frames, jnp.uint8), config.size)
+    images, auxes = np.asarray(images, np.float32), np.asarray(auxes, np.float32)
+    feeds = [{"image": images[i:i + 1], **({"aux": auxes[i:i + 1]} if config.aux else {})}
+             for i in range(len(images))]
 
     class Frames(CalibrationDataReader):
         def __init__(self):
-            self.items = iter(feeds)
+            self.items = iter(enumerate(feeds, 1))
 
         def get_next(self):
-            return next(self.items, None)
+            index, feed = next(self.items, (None, None))
+            if feed is not None and progress is not None:
+                progress(f"int8 calibration: frame {index}/{len(feeds)} at {config.size}x{config.size}")
+            return feed
 
     with tempfile.TemporaryDirectory() as folder:
         source, target = Path(folder) / "float.onnx", Path(folder) / "int8.onnx"

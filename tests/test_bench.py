@@ -234,3 +234,17 @@ def test_cli_bench_times_a_checkpoints_own_network_and_says_which_case(tmp_path,
     np.testing.assert_array_equal(np.asarray(weights["params"]["classifier"]["kernel"]),
                                   variables["params"]["classifier"]["kernel"])
     assert "inference 32 b1 float32" in captured.err and "fsjax bench [" in captured.err
+
+
+def test_bench_int8_models_say_what_they_do(tmp_path):
+    require_module("jax2onnx", extra="bench")
+    require_module("onnxruntime", extra="bench")
+    from helpers import SMALL
+
+    heard = []
+    variables = model.init_variables(SMALL, jax.random.PRNGKey(0))
+    paths, skipped = bench.runtime_models(SMALL, variables, [("onnxruntime", "int8")], str(tmp_path),
+                                          progress=heard.append)
+    assert not skipped and paths[("onnxruntime", "int8")].exists()
+    assert heard == ["size 32: exporting ONNX", "size 32: int8 quantization, calibrated on 1 random frame(s)",
+                     "int8 calibration: frame 1/1 at 32x32"]

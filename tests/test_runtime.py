@@ -95,7 +95,9 @@ def test_each_calibration_method_makes_its_own_int8_graph(checkpoint_dir, camvid
     reference = _maps(runtime.jax_predictor(config), variables, val.frames)
     scales = {}
     for method in export.CALIBRATION_METHODS:
-        graph = export.quantize_onnx(float_path.read_bytes(), config, frames, method)
+        heard = []
+        graph = export.quantize_onnx(float_path.read_bytes(), config, frames, method, progress=heard.append)
+        assert heard == [f"int8 calibration: frame {i}/{len(frames)} at 64x64" for i in range(1, len(frames) + 1)]
         got = _maps(runtime.onnx_predictor(graph, config, "onnxruntime", "int8"), variables, val.frames)
         agreement = float((got == reference).mean())
         print(f"\nint8 {method}: agrees with jax float32 on {100 * agreement:.3f} % of pixels")

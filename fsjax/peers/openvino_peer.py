@@ -38,11 +38,13 @@ def _int8(path: Path, feeds: dict) -> Path:
     from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
                                           quantize_static)
 
+    from fsjax.bench import BENCH_CALIBRATION_FRAMES
+
     target = path.with_name(path.stem + "-int8.onnx")
     if not target.exists():
         class Reader(CalibrationDataReader):
             def __init__(self):
-                self.items = iter([feeds] * 4)
+                self.items = iter([feeds] * BENCH_CALIBRATION_FRAMES)
 
             def get_next(self):
                 return next(self.items, None)
