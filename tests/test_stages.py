@@ -31,7 +31,7 @@ def test_stages_follow_the_config():
     assert {"pyramid/branch_d4", "pyramid/fuse", "aux_conv", "concatenate"} <= set(names)
     small = [s.name for s in stages.stages(ModelConfig(size=64, aux=False, pyramid=False, blocks_per_stage=1))]
     assert sum(n.startswith("backbone/block_") for n in small) == 5 and "head_block_1" not in small
-    assert not any(n.startswith("pyramid") or n.startswith("aux") or n == "concatenate" for n in small)
+    assert not any(n.startswith(("pyramid", "aux")) or n == "concatenate" for n in small)
 
 
 @pytest.mark.parametrize("config", [SMALL, ModelConfig(size=32, aux=False, pyramid=False, width=0.25,
