@@ -69,7 +69,7 @@ def peers(threads: int, peer_model: str | Path | None = None, **_options):
     try:
         import ai_edge_litert.interpreter  # noqa: F401  (fail here, with the reason, when it is absent)
     except ImportError as error:
-        raise ImportError(f"{error}; pip install ai-edge-litert") from None
+        raise ImportError(f"{error}; pip install -e '.[bench]' (or '.[teacher]')") from None
 
     from fsjax.bench import Peer
 
