@@ -394,12 +394,34 @@ def input_shapes(config: ModelConfig, batch: int = 1):
     return image, aux
 
 
+# XLA options for programs that run once (random initialisation): compiling them without
+# optimisation passes takes a quarter of the time, and running them slower costs nothing.
+RUN_ONCE_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0,
+                             "xla_llvm_disable_expensive_passes": True}
+
+
 def init_variables(config: ModelConfig, key: jax.Array, batch: int = 1):
     """Randomly initialised ``{'params', 'batch_stats'}`` for ``FreespaceNet(config)``."""
+    if isinstance(key, jax.core.Tracer):  # inside a traced function: part of its program
+        return _init_fn(config, batch)(key)
+    return _jitted_init(config, batch)(key)
+
+
+@functools.lru_cache(maxsize=16)
+def _init_fn(config: ModelConfig, batch: int) -> Callable:
     image, aux = input_shapes(config, batch)
     model = FreespaceNet(config)
-    aux_value = None if aux is None else jnp.zeros(aux.shape, aux.dtype)
-    return jax.jit(model.init)(key, jnp.zeros(image.shape, image.dtype), aux_value)
+
+    def init(key):
+        aux_value = None if aux is None else jnp.zeros(aux.shape, aux.dtype)
+        return model.init(key, jnp.zeros(image.shape, image.dtype), aux_value)
+
+    return init
+
+
+@functools.lru_cache(maxsize=16)
+def _jitted_init(config: ModelConfig, batch: int) -> Callable:
+    return jax.jit(_init_fn(config, batch), compiler_options=RUN_ONCE_COMPILER_OPTIONS)
 
 
 def abstract_variables(config: ModelConfig):

@@ -61,16 +61,37 @@ def poly_schedule(config: TrainConfig) -> optax.Schedule:
 
     ``lr = learning_rate * ((E - epoch) / E) ** poly_power`` with ``epoch = step // steps_per_epoch``.
     """
-    steps_per_epoch, epochs = config.steps_per_epoch, config.epochs
+    hyper = step_hyperparameters(config)
+    return lambda step: scheduled_lr(step, hyper)
 
-    def schedule(step):
-        epoch = jnp.minimum(step // steps_per_epoch, epochs)
-        lr = config.learning_rate * ((epochs - epoch) / epochs) ** config.poly_power
-        if config.warmup_steps:  # linear warm-up: step k gets (k + 1) / warmup_steps of it
-            lr = lr * jnp.minimum(1.0, (step + 1) / config.warmup_steps)
-        return lr
 
-    return schedule
+def step_hyperparameters(config: TrainConfig) -> dict:
+    """The numbers of ``config`` that the train step computes with, as arrays: the compiled
+    step takes them as an argument, so configs that differ only in them share one program."""
+    return {"learning_rate": np.float32(config.learning_rate),
+            "poly_power": np.float32(config.poly_power),
+            "epochs": np.int32(config.epochs), "steps_per_epoch": np.int32(config.steps_per_epoch),
+            "warmup_steps": np.int32(config.warmup_steps), "ema": np.float32(config.ema),
+            "seed": np.uint32(config.seed)}
+
+
+def scheduled_lr(step, hyper: dict) -> jax.Array:
+    """:func:`poly_schedule`'s rule on :func:`step_hyperparameters`; a linear warm-up (step k
+    gets ``(k + 1) / warmup_steps`` of it) when ``warmup_steps`` > 0."""
+    epochs = hyper["epochs"]
+    epoch = jnp.minimum(step // hyper["steps_per_epoch"], epochs)
+    lr = hyper["learning_rate"] * ((epochs - epoch) / epochs).astype(jnp.float32) ** hyper["poly_power"]
+    warmup = hyper["warmup_steps"]
+    return jnp.where(warmup > 0, lr * jnp.minimum(1.0, (step + 1) / jnp.maximum(warmup, 1)), lr)
+
+
+def _step_structure(config: TrainConfig) -> TrainConfig:
+    """``config`` with every field that the compiled train step does not depend on, or takes
+    as an argument (:func:`step_hyperparameters`), at its default: the step's cache key."""
+    default = TrainConfig()
+    return dataclasses.replace(
+        default, batch_size=config.batch_size, loss=config.loss, augment=config.augment,
+        freeze_backbone=config.freeze_backbone, ema=default.ema if not config.ema else 0.5)
 
 
 def segmentation_loss(logits: jax.Array, labels: jax.Array, kind: str = "bce") -> jax.Array:
@@ -131,13 +152,18 @@ def _lovasz_weights(sorted_free: jax.Array) -> jax.Array:
     return jnp.concatenate([jaccard[:1], jaccard[1:] - jaccard[:-1]])
 
 
+def optimizer(schedule: optax.Schedule) -> optax.GradientTransformation:
+    """The paper's optimizer: Adam at the learning rate ``schedule(step)``."""
+    return optax.adam(schedule)
+
+
 def create_train_state(model_config: ModelConfig, train_config: TrainConfig,
                        variables: dict | None = None) -> TrainState:
     """A fresh train state: random initialisation from the seed, unless ``variables`` given."""
     model = FreespaceNet(model_config)
     if variables is None:
         variables = init_variables(model_config, jax.random.PRNGKey(train_config.seed))
-    tx = optax.adam(poly_schedule(train_config))
+    tx = optimizer(poly_schedule(train_config))
     ema = None
     if train_config.ema:  # copies: the step donates the state, no buffer may appear twice
         ema = jax.tree_util.tree_map(jnp.array, {"params": variables["params"],
@@ -276,68 +302,74 @@ def model_inputs(images: jax.Array, config: ModelConfig):
     return image, aux
 
 
-@functools.lru_cache(maxsize=8)
 def make_train_step(model_config: ModelConfig, train_config: TrainConfig,
                     augment_config: AugmentConfig | None = None, mesh: Any = None,
                     fsdp: bool = False) -> Callable:
-    """Jitted ``(state, images uint8|float (B,S,S,3), labels uint8 (B,S,S)) -> (state, metrics)``.
+    """``(state, images uint8|float (B,S,S,3), labels uint8 (B,S,S)) -> (state, metrics)``.
 
     Augmentation (when on) runs on device with a key that is a pure function of the seed
     and the step (one subkey per example of the global batch, whatever the sharding).
+
+    The compiled step is shared by every ``train_config`` with the same structure (loss,
+    augmentation, EMA on or off, frozen backbone, batch size): the learning rate, schedule,
+    seed and EMA decay reach it as arguments (:func:`step_hyperparameters`).
 
     With a ``mesh`` (:func:`fsjax.distributed.data_mesh`) the step is one global SPMD
     computation: the batch is split over the ``data`` axis, the state replicated (or FSDP
     sharded, :func:`fsjax.distributed.state_shardings`), metrics replicated. The state passed
     in must already have those shardings (:func:`shard_state`).
     """
-    model = FreespaceNet(model_config)
-    augment_config = augment_config or AugmentConfig()
-    base_key = jax.random.PRNGKey(train_config.seed)
-    schedule = poly_schedule(train_config)
+    compiled = _compiled_step(model_config, _step_structure(train_config),
+                              augment_config or AugmentConfig(), mesh, fsdp)
+    hyper = step_hyperparameters(train_config)
 
-    def step_fn(state: TrainState, images, labels):
+    def step(state: TrainState, images, labels):
+        tree, metrics = compiled(state_tree(state), images, labels, hyper)
+        return with_tree(state, tree), metrics
+
+    return step
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled_step(model_config: ModelConfig, structure: TrainConfig,
+                   augment_config: AugmentConfig, mesh: Any, fsdp: bool) -> Callable:
+    """The jitted ``(state tree, images, labels, hyperparameters) -> (state tree, metrics)``
+    of :func:`make_train_step` for configs of this ``structure``."""
+    model = FreespaceNet(model_config)
+
+    def step_fn(tree, images, labels, hyper):
         images = images.astype(jnp.float32)
-        if train_config.augment:
-            key = jax.random.fold_in(base_key, state.step)
+        if structure.augment:
+            key = jax.random.fold_in(jax.random.PRNGKey(hyper["seed"]), tree["step"])
             images, labels = augment_batch(key, images, labels, augment_config)
         image, aux = model_inputs(images, model_config)
 
         def loss_fn(params):
-            logits, updates = model.apply({"params": params, "batch_stats": state.batch_stats},
+            logits, updates = model.apply({"params": params, "batch_stats": tree["batch_stats"]},
                                           image, aux, train=True, mutable=["batch_stats"],
-                                          freeze_backbone=train_config.freeze_backbone)
-            return segmentation_loss(logits, labels, train_config.loss), updates
+                                          freeze_backbone=structure.freeze_backbone)
+            return segmentation_loss(logits, labels, structure.loss), updates
 
-        (loss, updates), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
-        new_state = state.apply_gradients(grads=grads, batch_stats=updates["batch_stats"])
-        if train_config.ema:
-            decay = ema_decay(train_config.ema, state.step)
-            new_state = new_state.replace(ema=jax.tree_util.tree_map(
-                lambda average, value: decay * average + (1.0 - decay) * value, state.ema,
-                {"params": new_state.params, "batch_stats": new_state.batch_stats}))
-        metrics = {"loss": loss, "lr": schedule(state.step), "grad_norm": _global_norm(grads)}
-        return new_state, metrics
+        (loss, updates), grads = jax.value_and_grad(loss_fn, has_aux=True)(tree["params"])
+        tx = optimizer(lambda count: scheduled_lr(count, hyper))
+        deltas, opt_state = tx.update(grads, tree["opt_state"], tree["params"])
+        new = dict(tree, step=tree["step"] + 1, params=optax.apply_updates(tree["params"], deltas),
+                   batch_stats=updates["batch_stats"], opt_state=opt_state)
+        if structure.ema:
+            decay = ema_decay(hyper["ema"], tree["step"])
+            new["ema"] = jax.tree_util.tree_map(
+                lambda average, value: decay * average + (1.0 - decay) * value, tree["ema"],
+                {"params": new["params"], "batch_stats": new["batch_stats"]})
+        metrics = {"loss": loss, "lr": scheduled_lr(tree["step"], hyper),
+                   "grad_norm": _global_norm(grads)}
+        return new, metrics
 
     if mesh is None:
         return jax.jit(step_fn, donate_argnums=(0,))
-    # The sharded step maps the state's arrays only (state_tree): a TrainState's static
-    # fields (apply_fn, tx closures) differ between instances, shardings must match exactly.
-    template = jax.eval_shape(lambda: create_train_state(model_config, train_config))
-    shardings = train_state_shardings(model_config, train_config, mesh, fsdp)
+    shardings = train_state_shardings(model_config, structure, mesh, fsdp)
     batch = distributed.batch_sharding(mesh)
-
-    def tree_step(tree, images, labels):
-        new_state, metrics = step_fn(with_tree(template, tree), images, labels)
-        return state_tree(new_state), metrics
-
-    jitted = jax.jit(tree_step, in_shardings=(shardings, batch, batch),
-                     out_shardings=(shardings, distributed.replicated(mesh)), donate_argnums=(0,))
-
-    def sharded_step(state: TrainState, images, labels):
-        tree, metrics = jitted(state_tree(state), images, labels)
-        return with_tree(state, tree), metrics
-
-    return sharded_step
+    return jax.jit(step_fn, in_shardings=(shardings, batch, batch, distributed.replicated(mesh)),
+                   out_shardings=(shardings, distributed.replicated(mesh)), donate_argnums=(0,))
 
 
 def train_state_shardings(model_config: ModelConfig, train_config: TrainConfig, mesh,
