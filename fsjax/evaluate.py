@@ -13,6 +13,8 @@ back through the resize and the bottom-2/3 crop, and the top third counts as not
 
 from __future__ import annotations
 
+import functools
+
 from typing import Callable, Iterable, Sequence
 
 import jax
@@ -97,6 +99,7 @@ def make_predict_fn(model: FreespaceNet, network: Callable | None = None,
     return predict
 
 
+@functools.lru_cache(maxsize=8)
 def make_confusion_fn(model: FreespaceNet, network: Callable | None = None,
                       tta: str = "none") -> Callable:
     """Jitted ``(variables, frames uint8 (B,H,W,3), labels uint8 (B,H,W)) -> (2,2,2)``

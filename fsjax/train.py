@@ -181,6 +181,18 @@ def batch_norm_moments(model_config: ModelConfig, variables: dict, images,
     (float64, host), averaged over the batches ``images`` (``(B, S, S, 3)`` float/uint8
     [0, 255] at model size), the network in eval mode or, with ``train``, in train mode
     (the backbone in eval mode with ``freeze_backbone``, as such a run trains it)."""
+    moments = _moments_fn(model_config, train, freeze_backbone)
+    totals = None
+    for batch in images:
+        found = moments(variables, batch)
+        totals = found if totals is None else jax.tree_util.tree_map(jnp.add, totals, found)
+    return {path: tuple(np.asarray(total, np.float64) / len(images) for total in pair)
+            for path, pair in totals.items()}
+
+
+@functools.lru_cache(maxsize=8)
+def _moments_fn(model_config: ModelConfig, train: bool, freeze_backbone: bool) -> Callable:
+    """Jitted ``(variables, batch) -> {layer path: (mean, mean of squares)}`` of one batch."""
     model = FreespaceNet(model_config)
 
     @jax.jit
@@ -200,12 +212,7 @@ def batch_norm_moments(model_config: ModelConfig, variables: dict, images,
                         mutable=["batch_stats"] if train else False)
         return found
 
-    totals = None
-    for batch in images:
-        found = moments(variables, batch)
-        totals = found if totals is None else jax.tree_util.tree_map(jnp.add, totals, found)
-    return {path: tuple(np.asarray(total, np.float64) / len(images) for total in pair)
-            for path, pair in totals.items()}
+    return moments
 
 
 def _layer(tree: dict, path) -> dict:

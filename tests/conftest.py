@@ -27,6 +27,11 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 # examples test their train loop): compiles take about half as long, and the tests' arrays are
 # small enough that the slower code does not matter. Benchmarks and users keep them on.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+# XLA:CPU's older loop emitters instead of its MLIR fusion emitters, for the same reason: a train
+# step's backward pass compiles in a quarter of the time.
+TEST_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+if TEST_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + TEST_XLA_FLAGS).strip()
 
 
 # Compile time per test (`--compile-report N`): JAX's tracing, lowering and XLA compile
@@ -36,6 +41,7 @@ _COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
                    "/jax/core/compile/jaxpr_to_mlir_module_duration",
                    "/jax/core/compile/backend_compile_duration")
 _compile_seconds = [0.0]
+_programs = [0, 0]  # backend compiles, of them answered by the persistent cache
 
 
 def pytest_addoption(parser):
@@ -50,8 +56,15 @@ def pytest_configure(config):
         def count(event, duration, **_):
             if event in _COMPILE_EVENTS:
                 _compile_seconds[0] += duration
+            if event == _COMPILE_EVENTS[-1]:
+                _programs[0] += 1
+
+        def hit(event, **_):
+            if event == "/jax/compilation_cache/cache_hits":
+                _programs[1] += 1
 
         jax.monitoring.register_event_duration_secs_listener(count)
+        jax.monitoring.register_event_listener(hit)
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -60,7 +73,9 @@ def pytest_runtest_makereport(item, call):
     if item.config.getoption("--compile-report"):
         report = outcome.get_result()
         report.user_properties.append(("compile_s", _compile_seconds[0]))
+        report.user_properties.append(("programs", tuple(_programs)))
         _compile_seconds[0] = 0.0
+        _programs[:] = [0, 0]
 
 
 def _compile_report(terminalreporter, count: int) -> None:
@@ -69,13 +84,17 @@ def _compile_report(terminalreporter, count: int) -> None:
         for report in reports:
             if getattr(report, "when", None) not in ("setup", "call", "teardown"):
                 continue
-            total, compile_s = totals.get(report.nodeid, (0.0, 0.0))
-            compiled = dict(report.user_properties).get("compile_s", 0.0)
-            totals[report.nodeid] = (total + report.duration, compile_s + compiled)
+            total, compile_s, programs, hits = totals.get(report.nodeid, (0.0, 0.0, 0, 0))
+            properties = dict(report.user_properties)
+            new_programs, new_hits = properties.get("programs", (0, 0))
+            totals[report.nodeid] = (total + report.duration,
+                                     compile_s + properties.get("compile_s", 0.0),
+                                     programs + new_programs, hits + new_hits)
     slowest = sorted(totals.items(), key=lambda item: -item[1][0])[:count]
-    terminalreporter.write_sep("=", f"slowest {len(slowest)} tests: total, of it JAX compile (s)")
-    for nodeid, (total, compile_s) in slowest:
-        terminalreporter.write_line(f"{total:8.1f} {compile_s:8.1f}  {nodeid}")
+    terminalreporter.write_sep("=", f"slowest {len(slowest)} tests: total s, of it JAX compile s, "
+                                    f"programs, of them from the persistent cache")
+    for nodeid, (total, compile_s, programs, hits) in slowest:
+        terminalreporter.write_line(f"{total:8.1f} {compile_s:8.1f} {programs:6d} {hits:6d}  {nodeid}")
 
 
 def pytest_sessionfinish(session, exitstatus):

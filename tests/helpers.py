@@ -10,6 +10,7 @@ import, fast forms, peers, export, runtimes).
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.util
 from pathlib import Path
 
@@ -57,6 +58,14 @@ def random_variables(config: ModelConfig, seed: int = 0, noise: float = 0.05,
         lambda x: np.abs(np.asarray(x) + stats_noise * rng.standard_normal(x.shape)).astype(np.float32)
         if stats_noise else np.asarray(x, np.float32), initial["batch_stats"])
     return {"params": params, "batch_stats": stats}
+
+
+def jitted_apply(net, **bound):
+    """``net.apply`` jitted, with keyword arguments ``bound`` (``train``, ``mutable`` ...) fixed:
+    one compiled program, where Flax run eagerly compiles one per operation."""
+    import jax
+
+    return jax.jit(functools.partial(net.apply, **bound))
 
 
 def write_checkpoint(folder: Path, config: ModelConfig, variables: dict, step: int = 1) -> Path:

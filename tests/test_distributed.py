@@ -44,7 +44,7 @@ GRAD_REL = 1e-2  # gradients (Adam moments), of their largest element; measured:
 
 def _env(devices: int) -> dict:
     env = dict(os.environ)  # with conftest's XLA compilation cache
-    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
     env["JAX_PLATFORMS"] = "cpu"
     for name in [k for k in env if k.startswith(("SLURM_", "OMPI_")) or k.startswith("JAX_COORD")]:
         del env[name]  # a test run inside a SLURM job must not become a cluster run

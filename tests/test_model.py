@@ -133,13 +133,14 @@ def test_transposed_convs_start_as_bilinear_upsampling():
     # a constant map stays constant away from the border after 4x bilinear upsampling
     x = jnp.ones((1, 6, 6, 2))
     up = model.Upsample4(2)
-    variables = up.init(jax.random.PRNGKey(0), x)
-    y = up.apply(variables, x)
+    variables = jax.jit(up.init)(jax.random.PRNGKey(0), x)
+    apply = jax.jit(up.apply)
+    y = apply(variables, x)
     assert y.shape == (1, 24, 24, 2)
     np.testing.assert_allclose(y[0, 4:-4, 4:-4], 1.0, atol=1e-6)
     # a ramp stays a ramp (linear interpolation), slope divided by the factor
     ramp = jnp.broadcast_to(jnp.arange(6, dtype=jnp.float32)[None, None, :, None], (1, 6, 6, 2))
-    row = up.apply(variables, ramp)[0, 12, 4:-4, 0]
+    row = apply(variables, ramp)[0, 12, 4:-4, 0]
     np.testing.assert_allclose(np.diff(row), 0.25, atol=1e-5)
 
 

@@ -14,7 +14,7 @@ from fsjax.config import TrainConfig
 from fsjax.data.batches import random_batches
 from fsjax.errors import FsjaxError
 from fsjax.model import BN_EPSILON, FreespaceNet, MobileNetV2Features, init_variables
-from helpers import SMALL, tiny_dataset
+from helpers import SMALL, jitted_apply, tiny_dataset
 from test_train import run_fit
 
 SIZE = SMALL.size
@@ -113,7 +113,7 @@ def test_lovasz_equals_a_brute_force_lovasz_extension():
     assert float(train.lovasz_free(logits, labels)) == pytest.approx(1 - 2 / 4, abs=1e-6)
     both = float(train.segmentation_loss(logits, labels, "ce_lovasz"))
     assert both == pytest.approx(0.5 + float(train.segmentation_loss(logits, labels, "softmax_ce")))
-    assert np.isfinite(jax.grad(lambda x: train.lovasz_free(x, labels))(logits)).all()
+    assert np.isfinite(jax.jit(jax.grad(lambda x: train.lovasz_free(x, labels)))(logits)).all()
 
 
 def folded(variables, seed=0):
@@ -140,8 +140,8 @@ def backbone_output(config, variables, images, train_mode):
                 "batch_stats": variables["batch_stats"]["backbone"]}
     net = MobileNetV2Features(config=config)
     if train_mode:
-        return net.apply(backbone, image, train=True, mutable=["batch_stats"])[0]
-    return net.apply(backbone, image)
+        return jitted_apply(net, train=True, mutable=["batch_stats"])(backbone, image)[0]
+    return jitted_apply(net)(backbone, image)
 
 
 def test_data_bn_init_makes_train_mode_reproduce_the_folded_backbone():
@@ -156,10 +156,10 @@ def test_data_bn_init_makes_train_mode_reproduce_the_folded_backbone():
     assert float(jnp.max(jnp.abs(got - target))) < 1e-3 * scale
     assert float(jnp.max(jnp.abs(identity - target))) > 0.1 * scale  # the problem it fixes
     # eval mode is unchanged, and only the backbone's layers moved
-    net = FreespaceNet(config)
+    apply = jitted_apply(FreespaceNet(config))
     image, aux = train.model_inputs(jnp.asarray(images), config)
-    np.testing.assert_allclose(net.apply(initialised, image, aux), net.apply(variables, image, aux),
-                               atol=1e-3 * float(jnp.max(jnp.abs(net.apply(variables, image, aux)))))
+    np.testing.assert_allclose(apply(initialised, image, aux), apply(variables, image, aux),
+                               atol=1e-3 * float(jnp.max(jnp.abs(apply(variables, image, aux)))))
     leaves_close(initialised["params"]["head_conv"], variables["params"]["head_conv"], atol=0)
 
 
@@ -224,12 +224,14 @@ def test_freeze_backbone_runs_the_backbone_in_eval_mode_without_gradient():
                               train=True, freeze_backbone=freeze, mutable=["batch_stats"])
         return jnp.mean(logits ** 2)
 
-    frozen = jax.grad(loss)(variables["params"], True)
-    free = jax.grad(loss)(variables["params"], False)
+    gradient = jax.jit(jax.grad(loss), static_argnums=1)
+    frozen = gradient(variables["params"], True)
+    free = gradient(variables["params"], False)
     assert all(float(jnp.max(jnp.abs(g))) == 0.0 for g in jax.tree_util.tree_leaves(frozen["backbone"]))
     assert max(float(jnp.max(jnp.abs(g))) for g in jax.tree_util.tree_leaves(free["backbone"])) > 0
     assert float(jnp.max(jnp.abs(frozen["head_conv"]["conv"]["kernel"]))) > 0
-    _, updates = net.apply(variables, image, aux, train=True, freeze_backbone=True, mutable=["batch_stats"])
+    _, updates = jitted_apply(net, train=True, freeze_backbone=True, mutable=["batch_stats"])(
+        variables, image, aux)
     assert max_gap(updates["batch_stats"]["backbone"], variables["batch_stats"]["backbone"]) == 0.0
     assert max_gap(updates["batch_stats"]["head_conv"], variables["batch_stats"]["head_conv"]) > 0
 

@@ -15,7 +15,7 @@ from fsjax.config import TrainConfig, to_dict
 from fsjax.data.augment import AugmentConfig
 from fsjax.data.batches import random_batches
 from fsjax.errors import FsjaxError
-from helpers import SMALL, SMALL_FLAGS, tiny_dataset
+from helpers import SMALL, SMALL_FLAGS, jitted_apply, tiny_dataset
 
 
 
@@ -227,11 +227,12 @@ def test_precise_batch_stats_make_eval_mode_compute_train_mode_on_those_frames()
     variables = model.init_variables(config, jax.random.PRNGKey(1))
     net = model.FreespaceNet(config)
     image, aux = train.model_inputs(jnp.asarray(images, jnp.float32), config)
-    train_mode, _ = net.apply(variables, image, aux, train=True, mutable=["batch_stats"])
+    train_mode, _ = jitted_apply(net, train=True, mutable=["batch_stats"])(variables, image, aux)
+    eval_mode = jitted_apply(net)
     scale = float(jnp.max(jnp.abs(train_mode)))
-    assert float(jnp.max(jnp.abs(net.apply(variables, image, aux) - train_mode))) > 0.1 * scale
+    assert float(jnp.max(jnp.abs(eval_mode(variables, image, aux) - train_mode))) > 0.1 * scale
     precise = train.precise_batch_stats(config, variables, [images])
-    np.testing.assert_allclose(net.apply(precise, image, aux), train_mode, atol=1e-3 * scale)
+    np.testing.assert_allclose(eval_mode(precise, image, aux), train_mode, atol=1e-3 * scale)
     # the weights are untouched, every layer's statistics replaced
     assert jax.tree_util.tree_all(jax.tree_util.tree_map(
         lambda a, b: bool(np.array_equal(a, b)), precise["params"], variables["params"]))
