@@ -27,11 +27,6 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 # examples test their train loop): compiles take about half as long, and the tests' arrays are
 # small enough that the slower code does not matter. Benchmarks and users keep them on.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
-# XLA:CPU's older loop emitters instead of its MLIR fusion emitters, for the same reason: a train
-# step's backward pass compiles in a quarter of the time.
-TEST_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
-if TEST_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + TEST_XLA_FLAGS).strip()
 
 
 # Compile time per test (`--compile-report N`): JAX's tracing, lowering and XLA compile
@@ -187,7 +182,9 @@ def assets_dir() -> Path:
 # The slowest test files (measured with --durations), scheduled first: with
 # `--dist loadfile` each file runs whole on one worker, so starting the long ones early keeps a
 # long file from being the last thing left running on one core while the other idles.
-_SLOW_FIRST = ("test_distributed.py", "test_train.py", "test_demo.py", "test_faults.py", "test_experiments.py")
+_SLOW_FIRST = ("test_distributed.py", "test_demo.py", "test_bench.py", "test_faults.py",
+               "test_experiments.py", "test_model.py", "test_train.py", "test_recipe_train.py",
+               "test_runtime.py", "test_few_shot.py")
 
 
 def pytest_collection_modifyitems(session, config, items):
