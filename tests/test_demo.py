@@ -1,6 +1,10 @@
 """`fsjax demo --quick`: the README's main job, end to end on synthetic scenes."""
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -8,6 +12,8 @@ import numpy as np
 from conftest import require_module
 from fsjax import pointcloud
 from fsjax.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
 
 # Quality floors of `fsjax demo --quick` on its 8 held-out synthetic room scenes, between what it
 # measures (mIoU 0.827, freespace IoU 0.844; README) and what a network that learned nothing
@@ -19,11 +25,15 @@ MIOU_FLOOR = 0.77
 IOU_FREE_FLOOR = 0.80
 
 
-def test_demo_quick_writes_every_output(tmp_path, capsys, monkeypatch, assets_dir):
-    monkeypatch.setenv("FSJAX_ASSETS", str(assets_dir))  # the demo finds the ImageNet file there
+def test_demo_quick_writes_every_output(tmp_path, assets_dir):
+    # run as a user runs it, in a process of its own (a test worker's earlier tests do not
+    # share its time); the demo finds the ImageNet file in $FSJAX_ASSETS
     out = tmp_path / "demo"
-    assert main(["demo", "--quick", "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
+    done = subprocess.run([sys.executable, "-m", "fsjax.cli", "demo", "--quick", "--out", str(out)],
+                          env=dict(os.environ, FSJAX_ASSETS=str(assets_dir)), cwd=REPO,
+                          capture_output=True, text=True, timeout=1800)
+    assert done.returncode == 0, done.stderr[-4000:]
+    printed = done.stdout
     assert "mIoU" in printed and "fps" in printed and str(out / "summary.json") in printed
     summary = json.loads((out / "summary.json").read_text())
     assert summary["held_out_scenes"] == 8
