@@ -14,7 +14,6 @@ back through the resize and the bottom-2/3 crop, and the top third counts as not
 from __future__ import annotations
 
 import functools
-
 from typing import Callable, Iterable, Sequence
 
 import jax
@@ -99,11 +98,22 @@ def make_predict_fn(model: FreespaceNet, network: Callable | None = None,
     return predict
 
 
-@functools.lru_cache(maxsize=8)
 def make_confusion_fn(model: FreespaceNet, network: Callable | None = None,
                       tta: str = "none") -> Callable:
     """Jitted ``(variables, frames uint8 (B,H,W,3), labels uint8 (B,H,W)) -> (2,2,2)``
-    :func:`region_confusion` counts (``network``, ``tta``: as :func:`make_predict_fn`)."""
+    :func:`region_confusion` counts (``network``, ``tta``: as :func:`make_predict_fn`).
+    Without a ``network`` the function is kept per (model, tta) and reused: traced once."""
+    if network is None:
+        return _own_network_confusion_fn(model, tta)
+    return _confusion_fn(model, network, tta)
+
+
+@functools.lru_cache(maxsize=8)
+def _own_network_confusion_fn(model: FreespaceNet, tta: str) -> Callable:
+    return _confusion_fn(model, None, tta)
+
+
+def _confusion_fn(model: FreespaceNet, network: Callable | None, tta: str) -> Callable:
     predict = make_predict_fn(model, network, tta)
 
     @jax.jit
