@@ -45,6 +45,10 @@ def pytest_addoption(parser):
 
 
 def pytest_configure(config):
+    # xdist sorts the files by their number of tests unless told not to, which would put the
+    # one-test demo file last; keep the order of pytest_collection_modifyitems below.
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
     if config.getoption("--compile-report"):
         import jax.monitoring
 
@@ -140,6 +144,19 @@ def require_module(name: str, extra: str = "dev"):
         return importlib.import_module(name)
     except ImportError as error:
         _missing(f"needs {name} (pip install -e \".[{extra}]\"): {error}")
+
+
+@pytest.fixture(autouse=True)
+def _environment_restored():
+    """Each test leaves os.environ as it found it: a variable that a command sets for the rest
+    of its process (``fsjax --kernels`` sets $FSJAX_KERNELS) must not reach later tests in the
+    worker or the subprocesses they start (XLA's own kernels train the full network 15x slower
+    on CPU)."""
+    before = dict(os.environ)
+    yield
+    if os.environ != before:
+        os.environ.clear()
+        os.environ.update(before)
 
 
 @pytest.fixture(scope="session")

@@ -54,7 +54,7 @@ def test_global_flags_work_after_the_command(tmp_path, monkeypatch, capsys):
     assert parser.parse_args(["--debug", "info"]).debug is True
     assert parser.parse_args(["info"]).debug is False
     argv = ["eval", "--checkpoint", str(tmp_path / "none"), "--data", f"folder:{tmp_path}"]
-    monkeypatch.delenv("FSJAX_KERNELS", raising=False)
+    monkeypatch.setenv("FSJAX_KERNELS", "auto")  # restored after the test, whatever main sets
     assert cli.main(argv + ["--kernels", "xla"]) == 2  # bad input: one line, status 2
     assert "fsjax: error:" in capsys.readouterr().err
     import os

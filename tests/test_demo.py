@@ -26,12 +26,14 @@ IOU_FREE_FLOOR = 0.80
 
 
 def test_demo_quick_writes_every_output(tmp_path, assets_dir):
-    # run as a user runs it, in a process of its own (a test worker's earlier tests do not
-    # share its time); the demo finds the ImageNet file in $FSJAX_ASSETS
+    # run as a user runs it: in a process of its own, with XLA's optimisation passes on (the
+    # test session turns them off, and the full network then trains about 10x slower); the
+    # demo finds the ImageNet file in $FSJAX_ASSETS
     out = tmp_path / "demo"
+    env = dict(os.environ, FSJAX_ASSETS=str(assets_dir))
+    env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)
     done = subprocess.run([sys.executable, "-m", "fsjax.cli", "demo", "--quick", "--out", str(out)],
-                          env=dict(os.environ, FSJAX_ASSETS=str(assets_dir)), cwd=REPO,
-                          capture_output=True, text=True, timeout=1800)
+                          env=env, cwd=REPO, capture_output=True, text=True, timeout=1800)
     assert done.returncode == 0, done.stderr[-4000:]
     printed = done.stdout
     assert "mIoU" in printed and "fps" in printed and str(out / "summary.json") in printed

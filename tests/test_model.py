@@ -206,15 +206,25 @@ def _net(config: ModelConfig, fast: bool) -> model.FreespaceNet:
     return model.FreespaceNet(config, kernels="fast" if fast else "xla")
 
 
+def _loss_and_logits(config, kernels, params, variables, image, aux, target):
+    """The network's cross-entropy in train mode (batch norm on batch statistics), and its
+    logits, in the dtype of ``image``."""
+    logits, _ = _net(config, kernels).apply({"params": params, "batch_stats": variables["batch_stats"]},
+                                            image, aux, train=True, mutable=["batch_stats"])
+    logp = jax.nn.log_softmax(logits)
+    return -jnp.mean(jnp.take_along_axis(logp, target[..., None], axis=-1)), logits
+
+
 def _loss_and_grads(config, kernels, variables, image, aux, target):
-    """Jitted (loss, logits), gradients of the network's cross-entropy in train mode (batch
-    norm on batch statistics), in the dtype of ``image``."""
-    def loss(params):
-        logits, _ = _net(config, kernels).apply({"params": params, "batch_stats": variables["batch_stats"]},
-                                                image, aux, train=True, mutable=["batch_stats"])
-        logp = jax.nn.log_softmax(logits)
-        return -jnp.mean(jnp.take_along_axis(logp, target[..., None], axis=-1)), logits
+    """Jitted (loss, logits), gradients of :func:`_loss_and_logits`."""
+    loss = lambda params: _loss_and_logits(config, kernels, params, variables, image, aux, target)  # noqa: E731
     return jax.jit(jax.value_and_grad(loss, has_aux=True))(variables["params"])
+
+
+def _loss_and_values(config, kernels, variables, image, aux, target):
+    """Jitted (loss, logits) of :func:`_loss_and_logits`: the forward pass alone."""
+    loss = lambda params: _loss_and_logits(config, kernels, params, variables, image, aux, target)  # noqa: E731
+    return jax.jit(loss)(variables["params"])
 
 
 def test_fast_forms_equal_plain_network_values_and_gradients(monkeypatch):
@@ -253,8 +263,8 @@ def test_fast_forms_equal_plain_network_values_and_gradients(monkeypatch):
         assert calls == set(forms), calls
         return result
 
-    (fast_loss, fast_logits), _ = run_counted(_loss_and_grads, config, True, variables, image, aux, target)
-    (plain_loss, plain_logits), _ = _loss_and_grads(config, False, variables, image, aux, target)
+    fast_loss, fast_logits = run_counted(_loss_and_values, config, True, variables, image, aux, target)
+    plain_loss, plain_logits = _loss_and_values(config, False, variables, image, aux, target)
     scale = float(jnp.max(jnp.abs(plain_logits)))
     np.testing.assert_allclose(fast_logits, plain_logits, atol=1e-4 * scale)
     assert float(fast_loss) == pytest.approx(float(plain_loss), rel=1e-5)
