@@ -9,9 +9,9 @@ JSON keys: ``out`` (run folder), ``dump`` (.npz written with the final variables
 ``mesh`` (train on the data mesh; else the plain one-device step), ``resume``, ``augment``,
 ``fsdp``, ``steps`` (default 3), ``lr`` (default 6e-4, the real rate), and for multi-process runs
 ``coordinator``, ``num_processes``, ``process_id``. ``replay``: instead of training, step along
-the one-device trajectory (see :func:`replay`). ``first``: the keys of another run that this
-process makes before its own (e.g. the one-device run inside a 4-device process: one start-up
-for both).
+the one-device trajectory (see :func:`replay`). ``first``: the keys of the other runs (a list)
+that this process makes before its own (e.g. the one-device run and the replay inside a
+4-device process: one start-up, and the train steps they share compiled once).
 """
 
 import json
@@ -36,8 +36,8 @@ def main(spec: dict) -> None:
     if spec.get("num_processes"):
         distributed.initialize(spec["coordinator"], spec["num_processes"], spec["process_id"],
                                timeout_s=60)
-    if spec.get("first"):
-        run(dict(spec, **spec.pop("first")))
+    for other in spec.pop("first", []):
+        run(dict(spec, **other))
     run(spec)
 
 

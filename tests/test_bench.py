@@ -155,7 +155,7 @@ def test_torch_train_step_equals_fsjax_train_step(torch_peer, aux, pyramid):
     labels = (rng.random((2, 32, 32)) < 0.5).astype(np.uint8)
     state = train.create_train_state(config, train_config, jax.tree_util.tree_map(jnp.asarray, variables))
     _, metrics = train.make_train_step(config, train_config)(state, images, labels)
-    image, aux_input = train.model_inputs(jnp.asarray(images, jnp.float32), config)
+    image, aux_input = jax.jit(train.model_inputs, static_argnums=1)(images.astype(np.float32), config)
 
     def torch_step(dtype):
         net = torch_peer.load_fsjax(torch_peer.FreespaceNetTorch(config), variables).train().to(dtype)
@@ -165,17 +165,19 @@ def test_torch_train_step_equals_fsjax_train_step(torch_peer, aux, pyramid):
                                            torch.from_numpy(labels.astype(np.int64)))
         return float(loss), float(norm)
 
-    with float64_network():
-        as64 = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), tree)
-        params, stats = as64(variables["params"]), as64(variables["batch_stats"])
+    with float64_network():  # one jitted program: no eager float64 op compiles on its own
+        as64 = lambda tree: jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), tree)
 
-        def loss64(params):
-            logits, _ = model.FreespaceNet(config, kernels="xla").apply(
-                {"params": params, "batch_stats": stats}, as64(image),
-                as64(aux_input) if aux else None, train=True, mutable=["batch_stats"])
-            return train.segmentation_loss(logits, jnp.asarray(labels), train_config.loss)
+        def norm_of_grad64(params, stats, image, aux_input):
+            def loss64(params):
+                logits, _ = model.FreespaceNet(config, kernels="xla").apply(
+                    {"params": params, "batch_stats": stats}, image, aux_input, train=True,
+                    mutable=["batch_stats"])
+                return train.segmentation_loss(logits, jnp.asarray(labels), train_config.loss)
+            return train._global_norm(jax.grad(loss64)(params))
 
-        norm64 = float(train._global_norm(jax.jit(jax.grad(loss64))(params)))
+        norm64 = float(jax.jit(norm_of_grad64)(as64(variables["params"]), as64(variables["batch_stats"]),
+                                               as64(image), as64(aux_input) if aux else None))
 
     loss32, norm32 = torch_step(torch.float32)
     _, torch_norm64 = torch_step(torch.float64)

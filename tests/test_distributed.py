@@ -84,11 +84,14 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Uninterrupted runs: 1 device, then 4 devices (one process), then 2 processes x 2 devices."""
+    """Uninterrupted runs: 1 device, the step-by-step replay (:func:`replayed`), then 4 devices
+    (one process), then 2 processes x 2 devices."""
     root = tmp_path_factory.mktemp("distributed")
     one = {"out": str(root / "one"), "dump": str(root / "one.npz"), "mesh": False}
+    replay = {"out": str(root / "unused"), "dump": str(root / "replay.npz"), "mesh": True,
+              "replay": True, "steps": 5, "lr": 6e-4}
     _finish([_start({"out": str(root / "four"), "dump": str(root / "four.npz"), "mesh": True,
-                     "first": one}, 4)])
+                     "first": [one, replay]}, 4)])
     port = _free_port()
     _finish([_start({"out": str(root / "two"), "dump": str(root / f"two-{i}.npz"), "mesh": True,
                      "coordinator": f"localhost:{port}", "num_processes": 2, "process_id": i},
@@ -118,10 +121,9 @@ NOISE_MEAN = 1e-5
 
 
 @pytest.fixture(scope="module")
-def replayed(tmp_path_factory):
-    root = tmp_path_factory.mktemp("replay")
-    _finish([_start({"out": str(root / "unused"), "dump": str(root / "replay.npz"), "mesh": True,
-                     "replay": True, "steps": 5, "lr": 6e-4}, 4)])
+def replayed(runs):
+    """The replay's dump (made in the 4-device process of :func:`runs`)."""
+    root, _ = runs
     return dict(np.load(root / "replay.npz"))
 
 
@@ -301,7 +303,7 @@ def test_checkpoints_restore_across_device_counts(runs):
               "restored_dump": str(root / "four-to-one-restored.npz"), "mesh": False}
     _finish([_start({"out": str(root / "one-to-four"), "dump": str(root / "one-to-four.npz"),
                      "restored_dump": str(root / "one-to-four-restored.npz"), "resume": True,
-                     "mesh": True, "first": to_one}, 4)])
+                     "mesh": True, "first": [to_one]}, 4)])
     for source, name, devices in (("four", "four-to-one", 1), ("one", "one-to-four", 4)):
         # the restored step-2 state is the saved one, bit for bit, placed on this device count
         restored = dict(np.load(root / f"{name}-restored.npz"))
