@@ -5,7 +5,8 @@ The real trainings run ``fsjax train`` in subprocesses (the small size-32 networ
 tests/helpers.py, batch 2, 4 steps, a checkpoint every step), several at once, sharing the test
 run's persistent JAX compilation cache so that only the first one compiles:
 
-* an uninterrupted reference run;
+* an uninterrupted reference run (the others start once it has saved its first step, and
+  its compiled programs with it);
 * a run killed with SIGKILL from outside once step 1 is saved (during training), resumed
   with ``FSJAX_TEST_KILL_IN_SAVE=3`` so that it kills itself while checkpoint 3 is being
   written (every item written, the step not yet committed), then resumed to the end: its
@@ -94,9 +95,13 @@ def steps(out: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
 
 
-def wait_for(path: Path, process: subprocess.Popen, timeout=TIMEOUT_S):
+def wait_for(path: Path, process: subprocess.Popen, timeout=TIMEOUT_S, must_run=True):
+    """Until ``path`` exists; the process ending first fails (or, without ``must_run``, ends
+    the wait: its own test reports it)."""
     start = time.monotonic()
     while not path.exists():
+        if process.poll() is not None and not must_run:
+            return
         assert process.poll() is None, f"the run ended (rc {process.returncode}) before {path}"
         assert time.monotonic() - start < timeout, f"no {path} after {timeout} s"
         time.sleep(0.02)
@@ -143,6 +148,9 @@ def runs(tmp_path_factory):
     data = write_dataset(root / "data")
     result = {"root": root, "data": data}
     reference = Run(train_command(data, root / "reference"), root / "reference.log")
+    # the others start once the reference has saved a step: its train step is then in the
+    # persistent compilation cache, so they load it instead of all compiling it at once
+    wait_for(root / "reference" / checkpoint.LAST / "1", reference.process, must_run=False)
     nan = Run(train_command(data, root / "nan", "--lr", "1e30"), root / "nan.log")
 
     # 1. SIGKILL from outside, during training, once checkpoint 1 exists.
