@@ -150,8 +150,8 @@ def require_module(name: str, extra: str = "dev"):
 def _environment_restored():
     """Each test leaves os.environ as it found it: a variable that a command sets for the rest
     of its process (``fsjax --kernels`` sets $FSJAX_KERNELS) must not reach later tests in the
-    worker or the subprocesses they start (XLA's own kernels train the full network 15x slower
-    on CPU)."""
+    worker or the subprocesses they start (with XLA's own kernels the demo's first 6 training
+    steps took 144 s instead of 27 s)."""
     before = dict(os.environ)
     yield
     if os.environ != before:

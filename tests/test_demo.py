@@ -27,8 +27,8 @@ IOU_FREE_FLOOR = 0.80
 
 def test_demo_quick_writes_every_output(tmp_path, assets_dir):
     # run as a user runs it: in a process of its own, with XLA's optimisation passes on (the
-    # test session turns them off, and the full network then trains about 10x slower); the
-    # demo finds the ImageNet file in $FSJAX_ASSETS
+    # test session turns them off: 134 s against 101 s for the whole demo); the demo finds the
+    # ImageNet file in $FSJAX_ASSETS
     out = tmp_path / "demo"
     env = dict(os.environ, FSJAX_ASSETS=str(assets_dir))
     env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)
