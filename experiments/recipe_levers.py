@@ -49,6 +49,10 @@ LEVERS = {
     "softmax_ce": Lever(["--loss", "softmax_ce"]),
     "ce_lovasz": Lever(["--loss", "ce_lovasz"]),
     "robust": Lever(["--recipe", "robust"]),
+    # the robust recipe on the cheaper decoder (a depthwise-separable decoder conv, fixed
+    # bilinear upsampling of the pyramid's features): a quarter of the multiply-adds at 224
+    "robust_light": Lever(["--recipe", "robust", "--decoder", "separable",
+                           "--feature-upsample", "bilinear"]),
     "robust_tta": Lever([], "flip", "robust"),
     # robust's last-step weights and running BN statistics: what its EMA + precise BN add
     "robust_last": Lever([], "none", "robust", ema=False),

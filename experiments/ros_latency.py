@@ -91,6 +91,8 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=5.0, help="camera rate, Hz (default 5)")
     parser.add_argument("--runtime", default="jax", help="the node's --runtime (default jax)")
     parser.add_argument("--precision", help="the node's --precision (default: its own)")
+    parser.add_argument("--calibration",
+                        help="the node's --calibration (int8: the frames to calibrate on)")
     parser.add_argument("--reliable", action="store_true",
                         help="the node subscribes reliable (default: sensor-data, best effort)")
     args = parser.parse_args()
@@ -113,6 +115,7 @@ def main() -> int:
          "--no-camera-info", "--width", str(args.width), "--height", str(args.height),
          "--stats-period", "100000", "--runtime", args.runtime,
          *(["--precision", args.precision] if args.precision else []),
+         *(["--calibration", args.calibration] if args.calibration else []),
          *(["--reliable"] if args.reliable else []),
          "--ros-args", "-r", "image:=/latency/image"],
         stdout=open(log, "w"), stderr=subprocess.STDOUT, cwd=ROOT, env=env)

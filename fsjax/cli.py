@@ -14,7 +14,7 @@ from pathlib import Path
 
 from fsjax.argtypes import (add_old_spelling, integer_at_least, model_size, non_negative_int,
                             positive_float, positive_int)
-from fsjax.config import DTYPES
+from fsjax.config import DECODERS, DTYPES, FEATURE_UPSAMPLES
 from fsjax.errors import FsjaxError
 from fsjax.runtime import add_runtime_arguments
 
@@ -23,7 +23,8 @@ def _model_config_from_args(args, size: int):
     from fsjax.config import ModelConfig
     return ModelConfig(size=size, aux=not args.no_aux, pyramid=not args.no_pyramid,
                        dtype=args.dtype, relu6_as_relu=args.relu6_as_relu, width=args.width,
-                       blocks_per_stage=args.blocks_per_stage)
+                       blocks_per_stage=args.blocks_per_stage, decoder=args.decoder,
+                       feature_upsample=args.feature_upsample)
 
 
 def cmd_info(args) -> int:
@@ -232,6 +233,12 @@ def _add_model_flags(parser: argparse.ArgumentParser, multiple_sizes: bool = Fal
     parser.add_argument("--blocks-per-stage", type=non_negative_int, default=0,
                         help="at most this many blocks per MobileNetV2 stage and in the head "
                              "(default 0: all, the paper's network)")
+    parser.add_argument("--decoder", choices=DECODERS, default="paper",
+                        help="the 3x3 decoder conv: paper (dense) or separable (3x3 depthwise + "
+                             "1x1, about 1/9 of its multiply-adds) (default paper)")
+    parser.add_argument("--feature-upsample", choices=FEATURE_UPSAMPLES, default="transposed",
+                        help="features to stride 4: transposed (the paper's learned 8x8/4 "
+                             "transposed conv) or bilinear (fixed) (default transposed)")
 
 
 def _add_global_flags(parser: argparse.ArgumentParser, after_command: bool) -> None:

@@ -18,6 +18,8 @@ from fsjax.errors import FsjaxError
 T = TypeVar("T")
 
 DTYPES = ("float32", "bfloat16")
+DECODERS = ("paper", "separable")
+FEATURE_UPSAMPLES = ("transposed", "bilinear")
 # Fields that older checkpoints store and that are no longer part of a config; read and dropped.
 # ModelConfig.fast_ops: the kernel choice is now the machine's (fsjax.model.select_kernels).
 RETIRED_FIELDS = {"ModelConfig": ("fast_ops",)}
@@ -79,6 +81,11 @@ class ModelConfig:
         head (0: MobileNetV2's own 1-2-3-4-3 blocks and the paper's 2 head blocks). 1 keeps
         the output stride with 5 backbone blocks and 1 head block: a small, fast-to-compile
         network for tests of the training machinery.
+      decoder: the 3x3 decoder convolution at stride 4: "paper" (dense, 256 channels) or
+        "separable" (3x3 depthwise + 1x1 256; about 1/9 of its multiply-adds).
+      feature_upsample: how the pyramid's features reach stride 4: "transposed" (the paper's
+        learned 8x8/4 transposed convolution, 256 -> 256) or "bilinear" (fixed bilinear
+        upsampling of each channel, no parameters).
     """
 
     size: int = 224
@@ -88,6 +95,8 @@ class ModelConfig:
     dtype: str = "float32"
     width: float = 1.0
     blocks_per_stage: int = 0
+    decoder: str = "paper"
+    feature_upsample: str = "transposed"
 
     def __post_init__(self):
         if check_integer(self.size, "model config: field 'size'", 32) % 16:
@@ -99,6 +108,15 @@ class ModelConfig:
         if not 0 < self.width <= 4:
             raise FsjaxError(f"model config: field 'width' must be in (0, 4], got {self.width}")
         check_integer(self.blocks_per_stage, "model config: field 'blocks_per_stage' (0: all)", 0)
+        for field, choices in (("decoder", DECODERS), ("feature_upsample", FEATURE_UPSAMPLES)):
+            if getattr(self, field) not in choices:
+                raise FsjaxError(f"model config: field '{field}' must be one of "
+                                 f"{', '.join(choices)}, got {getattr(self, field)!r}")
+
+    @property
+    def is_paper_decoder(self) -> bool:
+        """Whether the decoder is the paper's (dense 3x3 decoder conv, learned upsampling)."""
+        return self.decoder == "paper" and self.feature_upsample == "transposed"
 
     @property
     def is_full_size(self) -> bool:

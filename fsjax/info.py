@@ -81,7 +81,10 @@ def format_report(result: dict) -> list[str]:
                   f"pyramid {'on' if c['pyramid'] else 'off'}  dtype {c['dtype']}  "
                   f"relu6 {'relu(x)-relu(x-6)' if c['relu6_as_relu'] else 'clip'}"
                   + (f"  width {c['width']:g}" if c.get("width", 1.0) != 1.0 else "")
-                  + (f"  blocks per stage {c['blocks_per_stage']}" if c.get("blocks_per_stage") else ""),
+                  + (f"  blocks per stage {c['blocks_per_stage']}" if c.get("blocks_per_stage") else "")
+                  + (f"  decoder {c['decoder']}" if c.get("decoder", "paper") != "paper" else "")
+                  + (f"  feature upsample {c['feature_upsample']}"
+                     if c.get("feature_upsample", "transposed") != "transposed" else ""),
                   f"  parameters       {params:>14,d}  ({params / 1e6:.2f} M)",
                   f"  FLOPs per frame  {flops:>14,d}  ({flops / 1e9:.2f} G = "
                   f"{flops / 2e9:.2f} G multiply-adds)"]

@@ -107,10 +107,8 @@ def bilinear_kernel(size: int, in_features: int, features: int) -> np.ndarray:
     The FCN initialisation: channel c maps to channel c with a separable triangle filter;
     cross-channel weights are zero.
     """
-    factor = (size + 1) // 2
-    centre = factor - 1 if size % 2 == 1 else factor - 0.5
-    taps = 1 - np.abs(np.arange(size) - centre) / factor
-    filt = np.outer(taps, taps).astype(np.float32)
+    taps = ops.bilinear_taps(size)
+    filt = np.outer(taps, taps)
     kernel = np.zeros((size, size, in_features, features), np.float32)
     for c in range(min(in_features, features)):
         kernel[:, :, c, c] = filt
@@ -307,6 +305,42 @@ class Upsample4(nn.Module):
         return self.kernels.conv_transpose(x, kernel.astype(self.dtype), 4) + bias.astype(self.dtype)
 
 
+class BilinearUpsample4(nn.Module):
+    """Fixed 4x bilinear upsampling of every channel, no parameters: the transposed
+    convolution of :class:`Upsample4` frozen at its bilinear initialisation, computed as two
+    small matrix products (:func:`fsjax.ops.upsample_bilinear`). ``(B, H, W, C) -> (B, 4H, 4W, C)``."""
+
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        return ops.upsample_bilinear(x.astype(self.dtype), 4)
+
+
+def feature_upsampler(config: ModelConfig, kernels: Kernels, dtype) -> nn.Module:
+    """The module that brings the pyramid's features to stride 4 (``config.feature_upsample``);
+    call it with ``name="upsample_features"``."""
+    if config.feature_upsample == "bilinear":
+        return functools.partial(BilinearUpsample4, dtype)
+    return functools.partial(Upsample4, channels(256, config.width), kernels, dtype)
+
+
+def decoder_layers(config: ModelConfig, kernels: Kernels, dtype) -> list[tuple[str, Callable, bool]]:
+    """The decoder convolution at stride 4 as ``[(name, module factory, ReLU after)]``.
+
+    ``config.decoder``: "paper", one dense 3x3 conv 256 (bias, ReLU); "separable", its
+    depthwise-separable factorisation (DeepLabV3+'s decoder form): a 3x3 depthwise conv over
+    the concatenated channels, then a 1x1 conv 256 (bias, ReLU), about 1/9 of the
+    multiply-adds at 384 channels.
+    """
+    features = channels(256, config.width)
+    conv = functools.partial(Conv, kernels=kernels, dtype=dtype)
+    if config.decoder == "separable":
+        return [("decoder_depthwise", functools.partial(DepthwiseConv, 1, 3, kernels, dtype), False),
+                ("decoder_conv", functools.partial(conv, features, 1), True)]
+    return [("decoder_conv", functools.partial(conv, features, 3), True)]
+
+
 class FreespaceNet(nn.Module):
     """The paper's network. ``image (B,S,S,3)`` and ``aux (B,S/2,S/2,3)``, both in [-1,1],
     -> logits ``(B,S,S,2)`` float32 (channel 1 = free space).
@@ -319,7 +353,9 @@ class FreespaceNet(nn.Module):
     when the network is built, not stored with the weights.
 
     ``config.width`` and ``config.blocks_per_stage`` scale the network down (every layer's
-    channels; fewer blocks per stage, the same output stride); the defaults are the paper's.
+    channels; fewer blocks per stage, the same output stride); ``config.decoder`` and
+    ``config.feature_upsample`` pick cheaper decoder layers (:func:`decoder_layers`,
+    :func:`feature_upsampler`); the defaults are the paper's.
 
     ``freeze_backbone`` (training only): the backbone runs in eval mode and its output is a
     constant to the gradient (TrainConfig.freeze_backbone).
@@ -345,14 +381,16 @@ class FreespaceNet(nn.Module):
         x = ConvBN(wide(256), 1, config=cfg, kernels=kernels, name="head_conv")(x, train)
         if cfg.pyramid:
             x = AtrousPyramid(wide(256), kernels=kernels, dtype=dtype, name="pyramid")(x)
-        x = Upsample4(wide(256), kernels, dtype, name="upsample_features")(x)
+        x = feature_upsampler(cfg, kernels, dtype)(name="upsample_features")(x)
         if cfg.aux:
             if aux is None:
                 raise ValueError("FreespaceNet: config.aux is on, so the aux input is required")
             a = nn.relu(conv(wide(128), 3, 2, name="aux_conv")(aux))
             a = nn.relu(conv(wide(128), 1, name="aux_project")(a))
             x = jnp.concatenate([x, a.astype(x.dtype)], axis=-1)
-        x = nn.relu(conv(wide(256), 3, name="decoder_conv")(x))
+        for name, layer, relu in decoder_layers(cfg, kernels, dtype):
+            x = layer(name=name)(x)
+            x = nn.relu(x) if relu else x
         x = conv(2, 1, name="classifier")(x)
         x = Upsample4(2, kernels, dtype, name="upsample_logits")(x)
         return x.astype(jnp.float32)
@@ -455,6 +493,9 @@ def layer_macs(config: ModelConfig) -> dict[str, int]:
         x, path = args[0], "/".join(module.path)
         if isinstance(module, Upsample4):
             macs[path] = int(np.prod(x.shape[:-1])) * 8 * 8 * x.shape[-1] * module.features
+        elif isinstance(module, BilinearUpsample4):  # the two matrix products
+            b, h, w, c = x.shape
+            macs[path] = b * c * (4 * h * h * w + 16 * h * w * w)
         elif isinstance(module, Conv):
             macs[path] = int(np.prod(out.shape)) * module.kernel_size ** 2 * x.shape[-1]
         elif isinstance(module, DepthwiseConv):

@@ -555,3 +555,49 @@ def conv_transpose(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
             return _conv_transpose_overlap_add(x, kernel, stride)
         return _conv_transpose_one_window(x, kernel, stride)
     return _conv_transpose_phase_groups(x, kernel, stride)
+
+
+# --------------------------------------------------------------------------- fixed upsampling
+
+def bilinear_taps(size: int) -> np.ndarray:
+    """The 1D triangle filter of a ``size``-tap bilinear transposed convolution (the FCN
+    initialisation; its outer product with itself is the 2D kernel)."""
+    factor = (size + 1) // 2
+    centre = factor - 1 if size % 2 == 1 else factor - 0.5
+    return (1 - np.abs(np.arange(size) - centre) / factor).astype(np.float32)
+
+
+def upsample_bilinear_reference(x: jax.Array, stride: int = 4) -> jax.Array:
+    """Each channel upsampled by the ``2*stride``-tap bilinear transposed convolution
+    (:func:`conv_transpose_reference` with the triangle kernel, one channel at a time).
+
+    ``(B, H, W, C) -> (B, H*stride, W*stride, C)``.
+    """
+    b, h, w, c = x.shape
+    taps = bilinear_taps(2 * stride)
+    kernel = jnp.asarray(np.outer(taps, taps)[:, :, None, None], x.dtype)
+    planes = jnp.moveaxis(x, -1, 1).reshape(b * c, h, w, 1)
+    y = conv_transpose_reference(planes, kernel, stride)
+    return jnp.moveaxis(y.reshape(b, c, h * stride, w * stride), 1, -1)
+
+
+def upsampling_matrix(n: int, stride: int) -> np.ndarray:
+    """``(n*stride, n)``: the 1D bilinear transposed convolution as a matrix. Output ``o``
+    takes input ``i`` with tap ``4i - o + pad`` (lax's "SAME" rule, kernel not flipped)."""
+    size = 2 * stride
+    taps, pad = bilinear_taps(size), _transpose_same_pad_before(size, stride)
+    out, inp = np.arange(n * stride)[:, None], np.arange(n)[None, :]
+    index = stride * inp - out + pad
+    return np.where((index >= 0) & (index < size), taps[np.clip(index, 0, size - 1)],
+                    0.0).astype(np.float32)
+
+
+def upsample_bilinear(x: jax.Array, stride: int = 4) -> jax.Array:
+    """Equals :func:`upsample_bilinear_reference`: the separable filter as two small matrix
+    products (rows, then columns), without the transposed convolution's zeros or its
+    per-channel kernel."""
+    _, h, w, _ = x.shape
+    rows = jnp.asarray(upsampling_matrix(h, stride), x.dtype)
+    cols = jnp.asarray(upsampling_matrix(w, stride), x.dtype)
+    y = jnp.einsum("oh,bhwc->bowc", rows, x)
+    return jnp.einsum("pw,bowc->bopc", cols, y)

@@ -68,7 +68,8 @@ def stages(config: ModelConfig, kernels: Any = None) -> list[Stage]:
         fuse = conv(wide(256), 1)
         out.append(stage(("pyramid", "fuse"), tuple(name for name, _ in branches), "x",
                          lambda variables, *ys: nn.relu(fuse.apply(variables, jnp.concatenate(ys, axis=-1)))))
-    out.append(stage(("upsample_features",), ("x",), "x", _module(model.Upsample4(wide(256), kernels, dtype))))
+    out.append(stage(("upsample_features",), ("x",), "x",
+                     _module(model.feature_upsampler(config, kernels, dtype)())))
     if config.aux:
         out.append(stage(("aux_conv",), ("aux",), "a", _module(conv(wide(128), 3, 2), nn.relu)))
         out.append(stage(("aux_project",), ("a",), "a", _module(conv(wide(128), 1), nn.relu)))
@@ -76,7 +77,9 @@ def stages(config: ModelConfig, kernels: Any = None) -> list[Stage]:
                          lambda variables, x, a: jnp.concatenate([x, a.astype(x.dtype)], axis=-1)))
     # the concatenation's output is the main path again
     inputs = ("concatenate",) if config.aux else ("x",)
-    out.append(stage(("decoder_conv",), inputs, "x", _module(conv(wide(256), 3), nn.relu)))
+    for name, layer, relu in model.decoder_layers(config, kernels, dtype):
+        out.append(stage((name,), inputs, "x", _module(layer(), nn.relu if relu else lambda y: y)))
+        inputs = ("x",)
     out.append(stage(("classifier",), ("x",), "x", _module(conv(2, 1))))
     out.append(stage(("upsample_logits",), ("x",), "x",
                      _module(model.Upsample4(2, kernels, dtype), lambda y: y.astype(jnp.float32))))

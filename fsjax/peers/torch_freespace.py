@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from fsjax.config import ModelConfig
+from fsjax.errors import FsjaxError
 from fsjax.model import BN_EPSILON, FEATURE_BLOCKS, block_settings
 from fsjax.ops import same_padding
 
@@ -108,6 +109,9 @@ class FreespaceNetTorch(nn.Module):
     def __init__(self, config: ModelConfig = ModelConfig()):
         super().__init__()
         config.require_full_size("the PyTorch transcription")
+        if not config.is_paper_decoder:
+            raise FsjaxError(f"the PyTorch transcription has the paper's decoder only, not decoder "
+                             f"{config.decoder!r} with feature_upsample {config.feature_upsample!r}")
         self.config = config
         self.backbone = Backbone()
         self.head_block_0 = InvertedResidual(96, 6, 160, 1)
