@@ -99,6 +99,8 @@ def test_torch_transcription_refuses_a_smaller_network(torch_peer):
 
     with pytest.raises(FsjaxError, match="full-size network only"):
         torch_peer.FreespaceNetTorch(ModelConfig(size=32, blocks_per_stage=1))
+    with pytest.raises(FsjaxError, match="paper's decoder only, not decoder 'separable'"):
+        torch_peer.FreespaceNetTorch(ModelConfig(size=32, decoder="separable"))
 
 
 def test_torch_transcription_has_the_same_parameters(torch_peer):

@@ -170,6 +170,46 @@ def test_config_validation_and_round_trip():
         from_dict(ModelConfig, {"colour": 1})
     with pytest.raises(FsjaxError, match="aux"):
         from_dict(ModelConfig, {"aux": "yes"})
+    light = ModelConfig(decoder="separable", feature_upsample="bilinear")
+    assert from_dict(ModelConfig, to_dict(light)) == light and not light.is_paper_decoder
+    assert ModelConfig().is_paper_decoder
+    with pytest.raises(FsjaxError, match="field 'decoder' must be one of paper, separable"):
+        ModelConfig(decoder="dense")
+    with pytest.raises(FsjaxError, match="field 'feature_upsample'"):
+        from_dict(ModelConfig, {"feature_upsample": "nearest"})
+
+
+@pytest.mark.parametrize("decoder,upsample", [("separable", "transposed"), ("paper", "bilinear"),
+                                              ("separable", "bilinear")])
+def test_cheaper_decoders_keep_the_shapes_and_cost_less(decoder, upsample):
+    paper = ModelConfig(size=224)
+    light = ModelConfig(size=224, decoder=decoder, feature_upsample=upsample)
+    variables = model.abstract_variables(light)
+    image, aux = model.input_shapes(light, batch=2)
+    assert jax.eval_shape(model.FreespaceNet(light).apply, variables, image, aux).shape == \
+        (2, 224, 224, 2)
+    params, macs, paper_macs = variables["params"], model.layer_macs(light), model.layer_macs(paper)
+    if decoder == "separable":
+        assert params["decoder_depthwise"]["kernel"].shape == (3, 3, 1, 384)
+        assert params["decoder_conv"]["kernel"].shape == (1, 1, 384, 256)
+        decoder_macs = macs["decoder_depthwise"] + macs["decoder_conv"]
+        # 9 * 384 + 384 * 256 per pixel against 9 * 384 * 256
+        assert decoder_macs / paper_macs["decoder_conv"] == pytest.approx((9 + 256) / (9 * 256))
+    else:
+        assert params["decoder_conv"]["kernel"].shape == (3, 3, 384, 256)
+    # bilinear upsampling has no parameters and costs two small matrix products
+    assert ("upsample_features" in params) == (upsample == "transposed")
+    if upsample == "bilinear":
+        assert macs["upsample_features"] < paper_macs["upsample_features"] / 50
+    assert model.count_flops(light) < model.count_flops(paper)
+    assert model.count_params(params) < model.count_params(model.abstract_variables(paper)["params"])
+
+
+def test_bilinear_feature_upsampling_is_the_learned_one_at_its_initialisation():
+    x = jax.random.normal(jax.random.PRNGKey(3), (1, 5, 6, 8))
+    learned = model.Upsample4(8, model.select_kernels("xla"))
+    y = learned.apply(learned.init(jax.random.PRNGKey(0), x), x)
+    np.testing.assert_allclose(model.BilinearUpsample4().apply({}, x), y, atol=1e-5)
 
 
 def test_kernels_are_chosen_by_backend_and_overridable(monkeypatch):

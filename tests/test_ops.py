@@ -55,6 +55,19 @@ def test_subpixel_conv_transpose_equals_transposed_conv(form, shape, k, stride):
     np.testing.assert_allclose(fast, plain, atol=1e-4, rtol=1e-4)
 
 
+@pytest.mark.parametrize("shape,stride", [((2, 5, 7, 3), 4), ((1, 14, 14, 8), 4), ((1, 3, 6, 2), 2)])
+def test_bilinear_upsampling_equals_its_transposed_convolution(shape, stride):
+    x = jax.random.normal(jax.random.PRNGKey(2), shape)
+    fast = ops.upsample_bilinear(x, stride)
+    plain = ops.upsample_bilinear_reference(x, stride)
+    assert fast.shape == plain.shape == (shape[0], shape[1] * stride, shape[2] * stride, shape[3])
+    np.testing.assert_allclose(fast, plain, atol=1e-5)
+    # the reference is the network's learned upsampling at its initialisation, channel by channel
+    from fsjax.model import bilinear_kernel
+    kernel = jnp.asarray(bilinear_kernel(2 * stride, shape[-1], shape[-1]))
+    np.testing.assert_allclose(ops.conv_transpose_reference(x, kernel, stride), plain, atol=1e-5)
+
+
 def test_conv_transpose_dispatch_by_block_size(monkeypatch):
     x = jax.random.normal(jax.random.PRNGKey(5), (1, 3, 3, 2))
     kernel = jax.random.normal(jax.random.PRNGKey(6), (8, 8, 2, 3))

@@ -8,7 +8,9 @@ from fsjax import bench, model, stages
 from fsjax.config import ModelConfig
 from helpers import SMALL
 
-CONFIGS = {"paper": ModelConfig(), "small": SMALL,
+LIGHT = ModelConfig(size=64, width=0.5, blocks_per_stage=1, decoder="separable",
+                    feature_upsample="bilinear")
+CONFIGS = {"paper": ModelConfig(), "small": SMALL, "light-decoder": LIGHT,
            "no-aux-no-pyramid": ModelConfig(size=64, aux=False, pyramid=False, width=0.5)}
 
 
@@ -35,7 +37,8 @@ def test_stages_follow_the_config():
 
 
 @pytest.mark.parametrize("config", [SMALL, ModelConfig(size=32, aux=False, pyramid=False, width=0.25,
-                                                       blocks_per_stage=1)], ids=["small", "no-branches"])
+                                                       blocks_per_stage=1), LIGHT],
+                         ids=["small", "no-branches", "light-decoder"])
 def test_chained_stages_compute_the_network(config):
     # the seeds and batch of time_stages: its compiled stages are the same programs
     variables = model.init_variables(config, jax.random.PRNGKey(0))
