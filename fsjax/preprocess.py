@@ -208,7 +208,7 @@ def to_grey(frames: jax.Array) -> jax.Array:
 
 # --------------------------------------------------------------------------- gradient filters
 
-def _filter3x3(grey: jax.Array, kernels: np.ndarray) -> jax.Array:
+def _filter3x3_reference(grey: jax.Array, kernels: np.ndarray) -> jax.Array:
     """Cross-correlate ``(..., H, W)`` with ``(3, 3, K)`` kernels -> ``(..., H, W, K)`` float32.
 
     Borders are reflect-101 (OpenCV's default BORDER_REFLECT_101, numpy's "reflect").
@@ -221,6 +221,21 @@ def _filter3x3(grey: jax.Array, kernels: np.ndarray) -> jax.Array:
         dimension_numbers=("NHWC", "HWIO", "NHWC"),
         precision=jax.lax.Precision.HIGHEST)  # no TF32/bf16 passes on GPU: keep exact sums
     return out.reshape(lead + (height, width, kernels.shape[-1]))
+
+
+def _filter3x3(grey: jax.Array, kernels: np.ndarray) -> jax.Array:
+    """Equals :func:`_filter3x3_reference`: each kernel as a sum of shifted copies of the
+    padded image, one per non-zero tap (XLA:CPU runs a one-channel convolution of a full
+    camera frame about 15x slower). Exact for integer-valued images, as the taps are."""
+    height, width = grey.shape[-2:]
+    pad = [(0, 0)] * (grey.ndim - 2) + [(1, 1), (1, 1)]
+    padded = jnp.pad(grey.astype(jnp.float32), pad, mode="reflect")
+    outputs = []
+    for k in range(kernels.shape[-1]):
+        taps = [float(kernels[i, j, k]) * padded[..., i:i + height, j:j + width]
+                for i in range(3) for j in range(3) if kernels[i, j, k] != 0]
+        outputs.append(functools.reduce(jnp.add, taps))
+    return jnp.stack(outputs, axis=-1)
 
 
 def sobel_x(grey: jax.Array) -> jax.Array:

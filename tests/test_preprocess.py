@@ -78,6 +78,18 @@ def test_gradient_equals_opencv(resized, name, reference):
         assert np.abs(saturated - expected).max() <= 1
 
 
+@pytest.mark.parametrize("shape", [(7, 9), (2, 31, 40), (480, 640)])
+def test_shifted_sum_filters_equal_the_convolution(shape):
+    kernels = np.stack([pp.SOBEL_X_KERNEL, pp.SOBEL_Y_KERNEL, pp.LAPLACIAN_KERNEL], axis=-1)
+    rng = np.random.default_rng(0)
+    levels = rng.integers(0, 256, shape).astype(np.float32)  # grey levels: exact sums
+    np.testing.assert_array_equal(jax.jit(lambda g: pp._filter3x3(g, kernels))(levels),
+                                  pp._filter3x3_reference(levels, kernels))
+    real = rng.normal(size=shape).astype(np.float32) * 50
+    np.testing.assert_allclose(pp._filter3x3(real, kernels), pp._filter3x3_reference(real, kernels),
+                               atol=1e-4)
+
+
 def test_gradients_stack_in_order(resized):
     grey = _cv_grey(resized[0]).astype(np.float32)
     stacked = np.asarray(pp.gradients(grey))
