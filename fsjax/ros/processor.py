@@ -14,7 +14,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from fsjax import geometry, grid as grid_lib, pipeline, visualize
+from fsjax import geometry, grid as grid_lib, pipeline, preprocess, visualize
 from fsjax.config import CameraConfig, ModelConfig
 from fsjax.pointcloud import blur_weight
 from fsjax.ros import messages
@@ -32,6 +32,7 @@ class Compiled(NamedTuple):
     grid_spec: grid_lib.GridSpec
     forward_xy: np.ndarray  # the optical axis on the ground plane (for "behind the camera")
     sensor_xy: np.ndarray
+    free_frame: object     # margin (S, S) -> (H, W) bool freespace at frame resolution
 
 
 class Result(NamedTuple):
@@ -120,10 +121,13 @@ class FrameProcessor:
         norm = float(np.hypot(*axis))
         self.compiled = Compiled(camera, compiled_run, pipeline.undistorter_for(camera), scan,
                                  view, grid_lib.make_grid_step(camera, size, spec), spec,
-                                 axis / norm if norm > 1e-3 else np.zeros(2), transform[:2, 3])
+                                 axis / norm if norm > 1e-3 else np.zeros(2), transform[:2, 3],
+                                 jax.jit(lambda margin: preprocess.to_frame(
+                                     margin, (camera.height, camera.width))))
         self.compiles += 1
         # Warm up the host-side jits too, so the first real frame is not the slow one.
-        self._outputs(np.zeros((camera.height, camera.width, 3), np.uint8), np.zeros(3))
+        out = self._outputs(np.zeros((camera.height, camera.width, 3), np.uint8), np.zeros(3))[0]
+        self.compiled.free_frame(out.margin)
         return self.compiled
 
     def _outputs(self, frame, pose):
@@ -183,7 +187,7 @@ class FrameProcessor:
             msgs.append(("scan", messages.scan_message(
                 ranges, lo, hi, messages.scan_increment(lo, hi, self.n_points), stamp_ns, 0.0,
                 camera.max_range_m, float(out.blur) * self.blur_scale, frame_id=self.frame_id)))
-        free = visualize.free_to_frame(out.margin, frame.shape[:2])
+        free = np.asarray(c.free_frame(out.margin))
         msgs.append(("freespace", messages.image_message(np.where(free, 255, 0).astype(np.uint8),
                                                          stamp_ns, image_frame_id)))
         msgs.append(("grid", messages.grid_message(logodds, c.grid_spec, stamp_ns,
