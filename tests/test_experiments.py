@@ -242,3 +242,21 @@ def test_self_training_labels_only_where_the_model_is_sure(random_run, capsys):
                         str(random_run / "x")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "--obstacle-below" in err[0] and "/no/such" in err[1]  # a dataset's lines: its problems
+
+
+def test_decoder_options_table_reads_the_lever_scores(tmp_path, capsys):
+    decoder_options = load("decoder_options")
+    scores = tmp_path / "scores.json"
+    scores.write_text(json.dumps({"camvid:x?holdout=A|1x4b2s32|robust_light|0": {"iou_free": 0.9},
+                                  "camvid:x?holdout=A|1x4b2s32|robust_light|1": {"iou_free": 0.8},
+                                  "camvid:x?holdout=A|1x4b2s32|robust|0": {"iou_free": 0.95}}))
+    results = tmp_path / "RESULTS.md"
+    assert decoder_options.main(["--quick", "--scores", str(scores), "--results", str(results)]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")][1:]
+    assert [row.split(" | ")[0] for row in rows] == \
+        ["| paper", "| separable decoder", "| bilinear upsampling", "| light (both)"]
+    assert rows[0].endswith("| 1.00x | 95.0 (1 seed) |") and rows[1].endswith("| - |")
+    assert rows[3].endswith("| 85.0 ± 7.1 (2 seeds) |")
+    macs = [float(row.split(" | ")[4].rstrip(" M").replace(",", "")) for row in rows]
+    assert macs[3] < min(macs[1], macs[2]) <= max(macs[1], macs[2]) < macs[0]
+    assert "<!-- decoder_options:begin -->" in results.read_text()
