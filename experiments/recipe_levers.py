@@ -48,8 +48,9 @@ LEVERS = {
     "precise_bn": Lever(["--precise-bn", "16"]),
     "softmax_ce": Lever(["--loss", "softmax_ce"]),
     "ce_lovasz": Lever(["--loss", "ce_lovasz"]),
-    "robust": Lever(["--recipe", "robust"]),
-    # the robust recipe on the cheaper decoder (a depthwise-separable decoder conv, fixed
+    # the robust recipe on the paper's network
+    "robust": Lever(["--recipe", "robust", "--decoder", "paper", "--feature-upsample", "transposed"]),
+    # the robust recipe on its own, cheaper decoder (a depthwise-separable decoder conv, fixed
     # bilinear upsampling of the pyramid's features): a quarter of the multiply-adds at 224
     "robust_light": Lever(["--recipe", "robust", "--decoder", "separable",
                            "--feature-upsample", "bilinear"]),
@@ -115,7 +116,7 @@ def train_run(spec: str, out: Path, lever_flags: list, seed: int, args) -> None:
     argv = ["train", "--data", spec, "--out", str(out), "--epochs", str(args.epochs),
             "--samples-per-epoch", str(args.samples_per_epoch), "--batch-size", str(args.batch_size),
             "--size", str(args.size), *getattr(args, "model_flags", []), "--seed", str(seed),
-            "--eval-every", "0", *lever_flags]
+            "--eval-every", "0", "--recipe", "paper", *lever_flags]  # each lever on the paper's
     if args.pretrained:
         argv += ["--pretrained", args.pretrained]
     if done is not None:

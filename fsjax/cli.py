@@ -19,12 +19,15 @@ from fsjax.errors import FsjaxError
 from fsjax.runtime import add_runtime_arguments
 
 
-def _model_config_from_args(args, size: int):
+def _model_config_from_args(args, size: int, recipe: str | None = None):
+    """The ModelConfig of the model flags; ``recipe`` (train) sets the decoder flags not given."""
+    from fsjax import recipes
     from fsjax.config import ModelConfig
     return ModelConfig(size=size, aux=not args.no_aux, pyramid=not args.no_pyramid,
                        dtype=args.dtype, relu6_as_relu=args.relu6_as_relu, width=args.width,
-                       blocks_per_stage=args.blocks_per_stage, decoder=args.decoder,
-                       feature_upsample=args.feature_upsample)
+                       blocks_per_stage=args.blocks_per_stage,
+                       **recipes.model_fields(recipe, decoder=args.decoder,
+                                              feature_upsample=args.feature_upsample))
 
 
 def cmd_info(args) -> int:
@@ -85,7 +88,7 @@ def _train(args) -> int:
     train_config, augment_config = recipes.configs_from_args(args, train_config)
     started = time.perf_counter()
     result = train.train_and_evaluate(
-        args.data, out, _model_config_from_args(args, args.size), train_config,
+        args.data, out, _model_config_from_args(args, args.size, args.recipe), train_config,
         augment_config=augment_config,
         val_data=args.val_data, val_split=args.val_split, pretrained=args.pretrained,
         init=args.init, resume=args.resume, fsdp=args.fsdp, stop_at_step=args.stop_at_step,
@@ -233,12 +236,14 @@ def _add_model_flags(parser: argparse.ArgumentParser, multiple_sizes: bool = Fal
     parser.add_argument("--blocks-per-stage", type=non_negative_int, default=0,
                         help="at most this many blocks per MobileNetV2 stage and in the head "
                              "(default 0: all, the paper's network)")
-    parser.add_argument("--decoder", choices=DECODERS, default="paper",
+    parser.add_argument("--decoder", choices=DECODERS,
                         help="the 3x3 decoder conv: paper (dense) or separable (3x3 depthwise + "
-                             "1x1, about 1/9 of its multiply-adds) (default paper)")
-    parser.add_argument("--feature-upsample", choices=FEATURE_UPSAMPLES, default="transposed",
+                             "1x1, about 1/9 of its multiply-adds) (default: train, the "
+                             "recipe's (robust: separable, paper: paper); else paper)")
+    parser.add_argument("--feature-upsample", choices=FEATURE_UPSAMPLES,
                         help="features to stride 4: transposed (the paper's learned 8x8/4 "
-                             "transposed conv) or bilinear (fixed) (default transposed)")
+                             "transposed conv) or bilinear (fixed) (default: train, the "
+                             "recipe's (robust: bilinear, paper: transposed); else transposed)")
 
 
 def _add_global_flags(parser: argparse.ArgumentParser, after_command: bool) -> None:

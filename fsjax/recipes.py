@@ -15,7 +15,13 @@ Flags given beside ``--recipe`` override the preset's fields.
   recipe_levers): on a CamVid sequence neither saw, 0.950 +- 0.001 freespace IoU against
   ``paper``'s 0.925 +- 0.005 (seeds 0 and 1; its worse seed 2.0 points above paper's better
   one); +10.0 points on NYU's test rooms after 50 training frames (seed 0).
-  ``experiments/recipe_levers.py`` measures each of its levers alone.
+  ``experiments/recipe_levers.py`` measures each of its levers alone. It also builds the
+  cheaper decoder (ModelConfig ``decoder="separable"``, ``feature_upsample="bilinear"``):
+  0.949 +- 0.001 on that sequence with a quarter of the multiply-adds (section
+  recipe_levers_decoder).
+
+A recipe sets the decoder of the network ``fsjax train`` builds (``Recipe.model``); the
+``--decoder`` and ``--feature-upsample`` flags override it. ``paper`` builds the paper's network.
 
 :class:`~fsjax.config.TrainConfig`'s own defaults stay the paper's; the default recipe is
 ``fsjax train``'s (``DEFAULT_RECIPE``).
@@ -39,6 +45,7 @@ RECIPE_FIELDS = ("loss", "ema", "bn_init", "warmup_steps", "precise_bn")
 class Recipe:
     train: dict
     augment: AugmentConfig
+    model: dict = dataclasses.field(default_factory=dict)  # ModelConfig fields (the decoder)
 
 
 RECIPES = {
@@ -47,8 +54,11 @@ RECIPES = {
         train={"loss": "ce_lovasz", "ema": 0.99, "bn_init": "data", "warmup_steps": 20,
                "precise_bn": 16},
         augment=AugmentConfig(hsv_jitter=True, contrast_std=0.2, gamma_std=0.25, noise_std=6.0,
-                              jpeg_prob=0.3, scale_min=1.0, scale_max=1.5)),
+                              jpeg_prob=0.3, scale_min=1.0, scale_max=1.5),
+        model={"decoder": "separable", "feature_upsample": "bilinear"}),
 }
+# The ModelConfig fields a recipe may set; flags given beside --recipe override them.
+MODEL_FIELDS = ("decoder", "feature_upsample")
 DEFAULT_RECIPE = "robust"
 
 # Flag -> AugmentConfig field, for the augmentation strengths a user may override.
@@ -82,6 +92,13 @@ def configs(recipe: str, base: TrainConfig, **overrides) -> tuple[TrainConfig, A
     if "scale_max" in augment_values and "scale_min" not in augment_values:
         augment_values["scale_min"] = min(preset.augment.scale_min, augment_values["scale_max"])
     return train, dataclasses.replace(preset.augment, **augment_values)
+
+
+def model_fields(recipe: str | None, **overrides) -> dict:
+    """The ModelConfig fields of ``recipe`` (None: no recipe, ModelConfig's own defaults) with
+    ``overrides`` (None values skipped) applied: the decoder a training run builds."""
+    preset = {} if recipe is None else dict(RECIPES[recipe].model)
+    return {**preset, **{k: v for k, v in overrides.items() if v is not None}}
 
 
 def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:

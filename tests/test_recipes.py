@@ -57,3 +57,25 @@ def test_unknown_recipe_and_field_are_errors():
         recipes.configs("fast", BUDGET)
     with pytest.raises(FsjaxError, match="unknown field"):
         recipes.configs("paper", BUDGET, momentum=0.9)
+
+
+def test_the_recipe_picks_the_decoder_fsjax_train_builds():
+    from fsjax import cli
+    from fsjax.config import ModelConfig
+
+    parser = cli.build_parser()
+    built = lambda *flags: cli._model_config_from_args(  # noqa: E731
+        args := parser.parse_args(["train", "--data", "x", "--out", "y", *flags]), args.size,
+        args.recipe)
+    # robust: the cheaper decoder, as good on an unseen CamVid sequence (RESULTS
+    # recipe_levers_decoder); paper: the paper's network
+    assert (built().decoder, built().feature_upsample) == ("separable", "bilinear")
+    assert built("--recipe", "paper") == ModelConfig()
+    assert built("--decoder", "paper").decoder == "paper"
+    assert built("--decoder", "paper").feature_upsample == "bilinear"
+    assert built("--recipe", "paper", "--feature-upsample", "bilinear") == \
+        ModelConfig(feature_upsample="bilinear")
+    assert set(recipes.RECIPES["robust"].model) <= set(recipes.MODEL_FIELDS)
+    # fsjax info (no recipe) describes the paper's network unless told otherwise
+    info = parser.parse_args(["info"])
+    assert cli._model_config_from_args(info, 224) == ModelConfig()

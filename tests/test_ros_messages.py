@@ -675,3 +675,10 @@ def test_bad_compressed_images_name_the_field(data, fmt, message):
     with pytest.raises(FsjaxError) as error:
         decode.compressed_to_rgb(compressed(data, fmt))
     assert message in str(error.value)
+
+
+def test_the_image_subscription_is_reliable_only_where_every_publisher_is():
+    assert params.image_reliable(False, [True]) and params.image_reliable(False, [True, True])
+    assert not params.image_reliable(False, [True, False])  # one best-effort camera: best effort
+    assert not params.image_reliable(False, [])  # none yet: best effort matches any that comes
+    assert params.image_reliable(True, []) and params.image_reliable(True, [False])

@@ -309,6 +309,10 @@ def test_node_answers_frames_like_fsjax_infer(ros, tmp_path, capsys):
         camera.spin_until(lambda: camera.answered(stamp), 120, f"the answer to frame {k}",
                           node.process)
 
+    # the test camera publishes reliable, so the node subscribed reliable (no frame lost to a
+    # dropped UDP fragment)
+    assert "/test_camera/image: subscribed reliable (1 publisher(s), all reliable)" in node.text()
+
     # `fsjax infer` on the same frames and calibration.
     folder = tmp_path / "frames"
     folder.mkdir()

@@ -214,8 +214,19 @@ class FreespaceNode(Node):
         image_topic = self.resolve_topic_name(s["image_topic"])
         if s["compressed"]:  # image_transport's name for it: the raw topic + /compressed
             image_topic += "/compressed"
+        publishers = self.get_publishers_info_by_topic(image_topic)
+        reliable = params.image_reliable(s["reliable"], [
+            p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers])
         self.create_subscription(CompressedImage if s["compressed"] else Image, image_topic,
-                                 self._on_image, qos)
+                                 self._on_image,
+                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+                                 if reliable else qos_profile_sensor_data)
+        self.get_logger().info(
+            f"{image_topic}: subscribed {'reliable' if reliable else 'best effort'} ("
+            + ("parameter reliable" if s["reliable"] else
+               f"{len(publishers)} publisher(s), "
+               + ("all reliable" if reliable else "not all reliable" if publishers else "none yet"))
+            + ")")
         self._timer = self.create_timer(s["stats_period_s"], self._report)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f"ready: {image_topic} -> " + ", ".join(

@@ -42,6 +42,14 @@ class Parameter(NamedTuple):
 # ----------------------------------------------------------------------------- checks
 
 
+def image_reliable(reliable: bool, publishers_reliable: list[bool]) -> bool:
+    """Whether the image subscription is reliable: when parameter ``reliable`` says so, or when
+    the topic has publishers and all are reliable (a best-effort subscriber of a reliable
+    camera loses every large frame one of whose UDP fragments is dropped while the network
+    has both cores). Else best effort, which matches any publisher, one that starts later too."""
+    return bool(reliable) or (bool(publishers_reliable) and all(publishers_reliable))
+
+
 def anything(_value) -> None:
     return None
 
@@ -123,7 +131,8 @@ TABLE: tuple[Parameter, ...] = (
     Parameter("--odom", "odom", str, "", anything,
               "nav_msgs/Odometry topic: fuse the grid over frames in its frame"),
     Parameter("--reliable", "reliable", bool, False, anything,
-              "subscribe reliable (default: the sensor-data, best-effort profile)"),
+              "subscribe reliable (default: reliable when every publisher of the image "
+              "topic is, else the sensor-data best-effort profile)"),
     Parameter("--height-m", "height_m", float, CAMERA["height_m"], positive,
               "camera height above the ground, m", live=True, from_camera=True),
     Parameter("--pitch-deg", "pitch_deg", float, CAMERA["pitch_deg"], within(-90, 90),

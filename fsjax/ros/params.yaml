@@ -18,7 +18,7 @@
     image_width: 640  # start: frame width the default camera assumes
     image_height: 480  # start: frame height the default camera assumes
     odom: ""  # start: nav_msgs/Odometry topic: fuse the grid over frames in its frame
-    reliable: false  # start: subscribe reliable (default: the sensor-data, best-effort profile)
+    reliable: false  # start: subscribe reliable (default: reliable when every publisher of the image topic is, else the sensor-data best-effort profile)
     height_m: 0.5  # live: camera height above the ground, m
     pitch_deg: 20.0  # live: camera tilt, positive down, deg
     roll_deg: 0.0  # live: camera roll, deg
