@@ -116,7 +116,7 @@ def train_run(spec: str, out: Path, lever_flags: list, seed: int, args) -> None:
     argv = ["train", "--data", spec, "--out", str(out), "--epochs", str(args.epochs),
             "--samples-per-epoch", str(args.samples_per_epoch), "--batch-size", str(args.batch_size),
             "--size", str(args.size), *getattr(args, "model_flags", []), "--seed", str(seed),
-            "--eval-every", "0", "--recipe", "paper", *lever_flags]  # each lever on the paper's
+            "--eval-every", "0", *lever_flags]
     if args.pretrained:
         argv += ["--pretrained", args.pretrained]
     if done is not None:

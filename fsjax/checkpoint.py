@@ -188,6 +188,22 @@ def local_target(folder: Path, step: int) -> Any:
     return jax.tree_util.tree_map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=device), tree)
 
 
+def saved_model_config(directory: Path) -> Optional[ModelConfig]:
+    """The model config a run folder (or one of its checkpoint folders) was trained with, from
+    its newest step's meta; None when it has no checkpoint yet."""
+    try:
+        folder, _ = _find(directory)
+    except FsjaxError:
+        return None
+    mngr = manager(folder, keep=1_000_000, read_only=True)
+    step = mngr.latest_step()
+    try:
+        meta = read_meta(mngr, step)
+    except Exception as error:  # orbax raises many types for damaged folders
+        raise _damaged(folder / str(step), error) from error
+    return from_dict(ModelConfig, meta["model_config"], where=f"{folder}/{step}/meta")
+
+
 def load_for_inference(directory: Path, ema: bool = True) -> tuple[ModelConfig, dict, dict]:
     """``--checkpoint DIR`` -> (model config, ``{'params','batch_stats'}`` variables, meta).
 

@@ -7,6 +7,7 @@ and exit with status 2; ``--debug`` shows the traceback instead.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -28,6 +29,22 @@ def _model_config_from_args(args, size: int, recipe: str | None = None):
                        blocks_per_stage=args.blocks_per_stage,
                        **recipes.model_fields(recipe, decoder=args.decoder,
                                               feature_upsample=args.feature_upsample))
+
+
+def _train_model_config(args):
+    """``fsjax train``'s network: the model flags; the decoder flags not given come from the run
+    it continues (``--resume``: the output folder; ``--init``: that checkpoint), else from the
+    recipe."""
+    from fsjax import checkpoint, recipes
+
+    config = _model_config_from_args(args, args.size, args.recipe)
+    source = args.out if args.resume else args.init
+    saved = checkpoint.saved_model_config(Path(source)) if source else None
+    if saved is None:
+        return config
+    return dataclasses.replace(config, **{field: getattr(saved, field)
+                                          for field in recipes.MODEL_FIELDS
+                                          if getattr(args, field) is None})
 
 
 def cmd_info(args) -> int:
@@ -88,7 +105,7 @@ def _train(args) -> int:
     train_config, augment_config = recipes.configs_from_args(args, train_config)
     started = time.perf_counter()
     result = train.train_and_evaluate(
-        args.data, out, _model_config_from_args(args, args.size, args.recipe), train_config,
+        args.data, out, _train_model_config(args), train_config,
         augment_config=augment_config,
         val_data=args.val_data, val_split=args.val_split, pretrained=args.pretrained,
         init=args.init, resume=args.resume, fsdp=args.fsdp, stop_at_step=args.stop_at_step,

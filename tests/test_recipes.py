@@ -79,3 +79,24 @@ def test_the_recipe_picks_the_decoder_fsjax_train_builds():
     # fsjax info (no recipe) describes the paper's network unless told otherwise
     info = parser.parse_args(["info"])
     assert cli._model_config_from_args(info, 224) == ModelConfig()
+
+
+def test_a_run_continued_keeps_its_decoder_unless_told_otherwise(tmp_path):
+    import jax
+
+    from fsjax import cli, model
+    from helpers import SMALL, write_checkpoint
+
+    paper = write_checkpoint(tmp_path / "paper", SMALL, model.init_variables(SMALL, jax.random.PRNGKey(0)))
+    parser = cli.build_parser()
+    built = lambda *flags: cli._train_model_config(  # noqa: E731
+        parser.parse_args(["train", "--data", "x", "--size", "32", "--width", "0.25",
+                           "--blocks-per-stage", "1", *flags]))
+    # a checkpoint trained before the default recipe built the cheaper decoder stays usable
+    assert built("--out", str(tmp_path / "new"), "--init", str(paper)) == SMALL
+    assert built("--out", str(paper), "--resume") == SMALL
+    assert built("--out", str(paper), "--resume", "--decoder", "separable").decoder == "separable"
+    # a new run: the recipe's
+    fresh = built("--out", str(tmp_path / "new"))
+    assert (fresh.decoder, fresh.feature_upsample) == ("separable", "bilinear")
+    assert built("--out", str(tmp_path / "new"), "--resume") == fresh  # nothing to resume yet
