@@ -317,9 +317,9 @@ class BilinearUpsample4(nn.Module):
         return ops.upsample_bilinear(x.astype(self.dtype), 4)
 
 
-def feature_upsampler(config: ModelConfig, kernels: Kernels, dtype) -> nn.Module:
-    """The module that brings the pyramid's features to stride 4 (``config.feature_upsample``);
-    call it with ``name="upsample_features"``."""
+def feature_upsampler(config: ModelConfig, kernels: Kernels, dtype) -> Callable[..., nn.Module]:
+    """A factory of the module that brings the pyramid's features to stride 4
+    (``config.feature_upsample``); call it with ``name="upsample_features"``."""
     if config.feature_upsample == "bilinear":
         return functools.partial(BilinearUpsample4, dtype)
     return functools.partial(Upsample4, channels(256, config.width), kernels, dtype)
