@@ -583,7 +583,7 @@ def upsample_bilinear_reference(x: jax.Array, stride: int = 4) -> jax.Array:
 
 def upsampling_matrix(n: int, stride: int) -> np.ndarray:
     """``(n*stride, n)``: the 1D bilinear transposed convolution as a matrix. Output ``o``
-    takes input ``i`` with tap ``4i - o + pad`` (lax's "SAME" rule, kernel not flipped)."""
+    takes input ``i`` with tap ``stride*i - o + pad`` (lax's "SAME" rule, kernel not flipped)."""
     size = 2 * stride
     taps, pad = bilinear_taps(size), _transpose_same_pad_before(size, stride)
     out, inp = np.arange(n * stride)[:, None], np.arange(n)[None, :]

@@ -50,6 +50,12 @@ OUTPUTS = {"points": "sensor_msgs/msg/PointCloud2", "scan": "sensor_msgs/msg/Las
 ODOM_WAIT_S = 0.1
 
 
+def _subscription_qos(reliable: bool) -> QoSProfile:
+    """Reliable (depth 10) or the sensor-data, best-effort profile."""
+    return (QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE) if reliable
+            else qos_profile_sensor_data)
+
+
 class Ros2Publisher:
     """Publish :class:`~fsjax.ros.messages.RosMessage`s live: the rclpy twin of
     :class:`~fsjax.ros.messages.BagWriter` (same messages, built with rclpy's classes).
@@ -194,8 +200,7 @@ class FreespaceNode(Node):
         outputs = [name for name in OUTPUTS if self._publishes(name, s)]
         for name in outputs:
             self.publisher.ensure(name)
-        qos = (QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE) if s["reliable"]
-               else qos_profile_sensor_data)
+        qos = _subscription_qos(s["reliable"])
         if not s["no_camera_info"]:
             self.create_subscription(CameraInfo, s["camera_info_topic"], self._on_info, qos)
             self._wait_for(lambda: self.info_camera is not None, s["camera_info_wait_s"],
@@ -218,15 +223,11 @@ class FreespaceNode(Node):
         reliable = params.image_reliable(s["reliable"], [
             p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers])
         self.create_subscription(CompressedImage if s["compressed"] else Image, image_topic,
-                                 self._on_image,
-                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-                                 if reliable else qos_profile_sensor_data)
-        self.get_logger().info(
-            f"{image_topic}: subscribed {'reliable' if reliable else 'best effort'} ("
-            + ("parameter reliable" if s["reliable"] else
-               f"{len(publishers)} publisher(s), "
-               + ("all reliable" if reliable else "not all reliable" if publishers else "none yet"))
-            + ")")
+                                 self._on_image, _subscription_qos(reliable))
+        found = "all reliable" if reliable else "not all reliable" if publishers else "none yet"
+        why = "parameter reliable" if s["reliable"] else f"{len(publishers)} publisher(s), {found}"
+        self.get_logger().info(f"{image_topic}: subscribed "
+                               f"{'reliable' if reliable else 'best effort'} ({why})")
         self._timer = self.create_timer(s["stats_period_s"], self._report)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f"ready: {image_topic} -> " + ", ".join(
