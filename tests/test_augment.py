@@ -154,6 +154,7 @@ def test_blur():
 def test_hsv_matches_colorsys_and_round_trips():
     rgb = np.random.default_rng(12).random((50, 3)).astype(np.float32)
     rgb[0] = (0.5, 0.5, 0.5)  # grey: no hue
+    rgb[1:4] = [(0.8, 0.8, 0.2), (0.3, 0.9, 0.9), (0.7, 0.1, 0.7)]  # two channels share the max
     expected = np.array([colorsys.rgb_to_hsv(*pixel) for pixel in rgb])
     np.testing.assert_allclose(rgb_to_hsv(jnp.asarray(rgb)), expected, atol=1e-5)
     np.testing.assert_allclose(hsv_to_rgb(rgb_to_hsv(jnp.asarray(rgb))), rgb, atol=1e-5)

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from conftest import require_module
+from conftest import TEST_XLA_FLAGS, require_module
 from fsjax import pointcloud
 from fsjax.cli import main
 
@@ -26,12 +26,13 @@ IOU_FREE_FLOOR = 0.80
 
 
 def test_demo_quick_writes_every_output(tmp_path, assets_dir):
-    # run as a user runs it: in a process of its own, with XLA's optimisation passes on (the
-    # test session turns them off: 134 s against 101 s for the whole demo); the demo finds the
-    # ImageNet file in $FSJAX_ASSETS
+    # run as a user runs it: in a process of its own, with XLA's optimisation passes on and its
+    # default emitters (the test session turns both off; the passes on: 134 s against 101 s
+    # for the whole demo); the demo finds the ImageNet file in $FSJAX_ASSETS
     out = tmp_path / "demo"
     env = dict(os.environ, FSJAX_ASSETS=str(assets_dir))
     env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)
+    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "").replace(TEST_XLA_FLAGS, "").strip()
     done = subprocess.run([sys.executable, "-m", "fsjax.cli", "demo", "--quick", "--out", str(out)],
                           env=env, cwd=REPO, capture_output=True, text=True, timeout=1800)
     assert done.returncode == 0, done.stderr[-4000:]

@@ -201,7 +201,14 @@ def state_keys() -> frozenset:
         {name: state[name] for name in ("params", "batch_stats", "opt_state")}))
 
 
-def assert_same_training(a: dict, b: dict) -> dict:
+def run_grad_norm_rtol(replayed: dict) -> float:
+    """How far the gradient norms of one step of two float32 runs on different device counts
+    may part: each may be STEP_FACTOR times the one-device float32 step's error from the exact
+    (float64) step away from it (as the replay checks), so twice that, measured on this CPU."""
+    return 2 * (STEP_FACTOR * step_errors(replayed, "one")["grad_norm"] + STEP_FLOOR)
+
+
+def assert_same_training(a: dict, b: dict, grad_norm_rtol: float) -> dict:
     """Equal within float error: losses, gradients (Adam moments), batch stats, parameters.
 
     Parameters: absolute 1e-5. Statistics: 1e-5 of the largest magnitude in their category (a
@@ -211,10 +218,10 @@ def assert_same_training(a: dict, b: dict) -> dict:
     as E[x^2] - E[x]^2) and sums whose order depends on the device and process count
     (observed: 1e-4 on 4 devices, 1.5e-3 on 2 processes with gloo; a per-device batch norm or
     a missing all-reduce is off by 1e-1 or more). Returns the worst error / tolerance per
-    category.
+    category. The gradient norm: ``grad_norm_rtol`` (:func:`run_grad_norm_rtol`).
     """
     np.testing.assert_allclose(a["loss_grad_norm"][:, 0], b["loss_grad_norm"][:, 0], rtol=REL)
-    np.testing.assert_allclose(a["loss_grad_norm"][:, 1], b["loss_grad_norm"][:, 1], rtol=100 * REL)
+    np.testing.assert_allclose(a["loss_grad_norm"][:, 1], b["loss_grad_norm"][:, 1], rtol=grad_norm_rtol)
     assert float(a["miou"]) == pytest.approx(float(b["miou"]), abs=1e-4)
     assert int(a["step"]) == int(b["step"])
     keys = [key for key in a if key.startswith("['")]
@@ -236,21 +243,21 @@ def assert_same_training(a: dict, b: dict) -> dict:
     return worst
 
 
-def test_four_devices_train_as_one(runs):
+def test_four_devices_train_as_one(runs, replayed):
     _, loaded = runs
     one, four = loaded["one"], loaded["four"]
     assert int(one["devices"]) == 1 and int(four["devices"]) == 4
     assert len(one["loss_grad_norm"]) == 3
-    assert_same_training(one, four)
+    assert_same_training(one, four, run_grad_norm_rtol(replayed))
 
 
-def test_two_processes_train_together(runs):
+def test_two_processes_train_together(runs, replayed):
     _, loaded = runs
     first, second = loaded["two-0"], loaded["two-1"]
     assert int(first["devices"]) == 4 and int(first["local_devices"]) == 2
     for key in first:  # replicated results: the very same numbers in both processes
         np.testing.assert_array_equal(first[key], second[key], err_msg=key)
-    assert_same_training(loaded["one"], first)
+    assert_same_training(loaded["one"], first, run_grad_norm_rtol(replayed))
 
 
 def test_two_process_checkpoint_evaluates_on_one_device(runs, tmp_path):
@@ -289,7 +296,7 @@ def _path(key: str) -> str:
     return re.sub(r"[\[\]'.]+", "/", key).strip("/")
 
 
-def test_checkpoints_restore_across_device_counts(runs):
+def test_checkpoints_restore_across_device_counts(runs, replayed):
     """Saved on 4 devices, resumed on 1 at step 2 (and the reverse): the same step 3."""
     import jax
     import orbax.checkpoint as ocp
@@ -323,7 +330,7 @@ def test_checkpoints_restore_across_device_counts(runs):
         assert len(resumed["loss_grad_norm"]) == 1  # only step 3 ran
         uninterrupted = dict(loaded[source])
         uninterrupted["loss_grad_norm"] = uninterrupted["loss_grad_norm"][2:]
-        assert_same_training(uninterrupted, resumed)
+        assert_same_training(uninterrupted, resumed, run_grad_norm_rtol(replayed))
 
 
 def test_mesh_shardings_and_batch_checks():

@@ -120,7 +120,7 @@ for name in full small; do mkdir -p "$ROOT/$name"; done
 mount -t tmpfs -o size=64k tmpfs "$ROOT/full" || {{ echo MOUNT_FAILED; exit 0; }}
 dd if=/dev/zero of="$ROOT/full/filler" bs=4k >/dev/null 2>&1
 {full_command} > "$ROOT/full.log" 2>&1; echo $? > "$ROOT/full.rc"
-mount -t tmpfs -o size=10m tmpfs "$ROOT/small"
+mount -t tmpfs -o size=5m tmpfs "$ROOT/small"
 {small_command} > "$ROOT/small.log" 2>&1; echo $? > "$ROOT/small.rc"
 cp -r "$ROOT/small/run" "$ROOT/small-copy"
 """
@@ -134,10 +134,11 @@ def start_full_disk(root: Path, data: Path):
     quote = lambda parts: " ".join(f"'{p}'" for p in parts)  # noqa: E731
     script = FULL_DISK_SCRIPT.format(
         full_command=quote(train_command(data, root / "full" / "run")),
-        # The 10 MB tmpfs holds one checkpoint of the paper recipe's state (5.7 MB, and 1 MB of
-        # margin that checkpoint.save asks for) and not two; the default recipe's checkpoints
-        # also hold the weight EMA.
-        small_command=quote(train_command(data, root / "small" / "run", "--recipe", "paper")))
+        # The 5 MiB tmpfs holds one checkpoint of the default recipe's state and not two:
+        # checkpoint.save asks for 3.8 MB free (2.65 MB of arrays, 5 %, 1 MiB of margin), and
+        # the first checkpoint takes 2.4-2.5 MB of it. The same flags as the other runs, so
+        # their compiled programs serve this run too.
+        small_command=quote(train_command(data, root / "small" / "run")))
     return Run(["unshare", "-m", "sh", "-c", script], root / "unshare.log", ROOT=str(root))
 
 

@@ -222,8 +222,12 @@ def rgb_to_hsv(rgb: jax.Array) -> jax.Array:
     chroma = value - jnp.min(rgb, axis=-1)
     safe_chroma = jnp.where(chroma > 0, chroma, 1.0)
     saturation = jnp.where(value > 0, chroma / jnp.where(value > 0, value, 1.0), 0.0)
-    hue = jnp.where(value == r, (g - b) / safe_chroma,
-                    jnp.where(value == g, 2.0 + (b - r) / safe_chroma,
+    # The hue's sector from the index of the largest channel (the first on ties, as colorsys),
+    # not from `value == r`: a compiler may compute a fused input twice, rounded differently,
+    # and an exact equality between the two copies then picks the wrong sector.
+    largest = jnp.argmax(rgb, axis=-1)
+    hue = jnp.where(largest == 0, (g - b) / safe_chroma,
+                    jnp.where(largest == 1, 2.0 + (b - r) / safe_chroma,
                               4.0 + (r - g) / safe_chroma))
     hue = jnp.where(chroma > 0, (hue / 6.0) % 1.0, 0.0)
     return jnp.stack([hue, saturation, value], axis=-1)
