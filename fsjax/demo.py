@@ -6,6 +6,7 @@ Each stage is a library call (:func:`fsjax.train.train_and_evaluate`, :func:`fsj
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import sys
@@ -76,16 +77,18 @@ def run(out: str | Path, quick: bool = False, seed: int = 0,
 
     scenes = f"synthetic:?seed={seed}&width={preset['width']}&height={preset['height']}"
     print("\n== train", file=sys.stderr)
+    recipe = TrainConfig(epochs=preset["epochs"], samples_per_epoch=preset["train"],
+                         batch_size=preset["batch"], seed=seed, eval_every=0,
+                         precise_bn=min(16, preset["train"] // preset["batch"]),
+                         # the robust recipe's loss and batch-norm start (its EMA and warm-up need
+                         # more steps than the quick preset's 36): measured on the room scenes,
+                         # --quick scores mIoU 0.827 with them, 0.710 with the paper's BCE
+                         loss="ce_lovasz", bn_init="data",
+                         learning_rate=TrainConfig().learning_rate if weights else 1e-3)
+    # one checkpoint, after the last step: a demo always starts over, so earlier ones are unused
+    recipe = dataclasses.replace(recipe, checkpoint_every=recipe.total_steps)
     train.train_and_evaluate(
-        f"{scenes}&n={preset['train']}", run_dir, ModelConfig(size=preset["size"]),
-        TrainConfig(epochs=preset["epochs"], samples_per_epoch=preset["train"],
-                    batch_size=preset["batch"], seed=seed, eval_every=0,
-                    precise_bn=min(16, preset["train"] // preset["batch"]),
-                    # the robust recipe's loss and batch-norm start (its EMA and warm-up need
-                    # more steps than the quick preset's 36): measured on the room scenes,
-                    # --quick scores mIoU 0.827 with them, 0.710 with the paper's BCE
-                    loss="ce_lovasz", bn_init="data",
-                    learning_rate=TrainConfig().learning_rate if weights else 1e-3),
+        f"{scenes}&n={preset['train']}", run_dir, ModelConfig(size=preset["size"]), recipe,
         val_data=f"{scenes}&n={preset['test']}", pretrained=weights)
 
     # Held-out scenes (the test split: seeds no training scene uses), scored like CamVid.

@@ -463,7 +463,13 @@ def _jitted_init(config: ModelConfig, batch: int) -> Callable:
 
 
 def abstract_variables(config: ModelConfig):
-    """Variable shapes of ``FreespaceNet(config)`` without computing anything."""
+    """Variable shapes of ``FreespaceNet(config)`` without computing anything (a new tree of the
+    same ShapeDtypeStructs on every call: the caller may change it)."""
+    return jax.tree_util.tree_map(lambda leaf: leaf, _abstract_variables(config, jax.config.jax_enable_x64))
+
+
+@functools.lru_cache(maxsize=16)
+def _abstract_variables(config: ModelConfig, x64: bool):
     image, aux = input_shapes(config)
     return jax.eval_shape(FreespaceNet(config).init, jax.random.PRNGKey(0), image, aux)
 
@@ -483,6 +489,11 @@ def layer_macs(config: ModelConfig) -> dict[str, int]:
     4.4 G multiply-adds are counted. Element-wise ops (batch norm, activations) are not
     counted. Runs under ``jax.eval_shape``: nothing is compiled.
     """
+    return dict(_layer_macs(config))
+
+
+@functools.lru_cache(maxsize=16)
+def _layer_macs(config: ModelConfig) -> dict[str, int]:
     macs: dict[str, int] = {}
 
     def interceptor(next_fun: Callable, args, kwargs, context):

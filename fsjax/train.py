@@ -382,8 +382,15 @@ def _compiled_step(model_config: ModelConfig, structure: TrainConfig,
 def train_state_shardings(model_config: ModelConfig, train_config: TrainConfig, mesh,
                           fsdp: bool = False) -> dict:
     """The shardings of a train state's arrays on ``mesh``, shaped like :func:`state_tree`."""
-    abstract = jax.eval_shape(lambda: state_tree(create_train_state(model_config, train_config)))
+    abstract = _abstract_state(model_config, _step_structure(train_config), jax.config.jax_enable_x64)
     return distributed.state_shardings(abstract, mesh, fsdp)
+
+
+@functools.lru_cache(maxsize=16)
+def _abstract_state(model_config: ModelConfig, structure: TrainConfig, x64: bool) -> dict:
+    """A train state's :func:`state_tree` as shapes and dtypes (ShapeDtypeStructs, immutable):
+    one trace of the network's initialisation per structure, not one per call."""
+    return jax.eval_shape(lambda: state_tree(create_train_state(model_config, structure)))
 
 
 def shard_state(state: TrainState, model_config: ModelConfig, train_config: TrainConfig, mesh,

@@ -9,9 +9,11 @@ JSON keys: ``out`` (run folder), ``dump`` (.npz written with the final variables
 ``mesh`` (train on the data mesh; else the plain one-device step), ``resume``, ``augment``,
 ``fsdp``, ``steps`` (default 3), ``lr`` (default 6e-4, the real rate), and for multi-process runs
 ``coordinator``, ``num_processes``, ``process_id``. ``replay``: instead of training, step along
-the one-device trajectory (see :func:`replay`). ``first``: the keys of the other runs (a list)
-that this process makes before its own (e.g. the one-device run and the replay inside a
-4-device process: one start-up, and the train steps they share compiled once).
+the one-device trajectory (see :func:`replay`). ``from_step_2``: a finished run's folder, copied
+to ``out`` without its step-3 checkpoint (to resume there, with ``resume``). ``first`` and
+``then``: the keys of the other runs (lists) that this process makes before and after its own
+(e.g. the one-device run and the replay inside a 4-device process: one start-up, and the train
+steps they share compiled once).
 """
 
 import json
@@ -36,9 +38,23 @@ def main(spec: dict) -> None:
     if spec.get("num_processes"):
         distributed.initialize(spec["coordinator"], spec["num_processes"], spec["process_id"],
                                timeout_s=60)
-    for other in spec.pop("first", []):
+    first, then = spec.pop("first", []), spec.pop("then", [])
+    for other in first:
         run(dict(spec, **other))
     run(spec)
+    for other in then:
+        run(dict(spec, **other))
+
+
+def copy_to_step_2(source: str, target: str) -> None:
+    """``source``'s run folder as it was after step 2: its step-3 and best checkpoints removed
+    (the resumed run saves its own)."""
+    import shutil
+    from pathlib import Path
+
+    shutil.copytree(source, target)
+    shutil.rmtree(Path(target) / "checkpoints" / "3")
+    shutil.rmtree(Path(target) / "best")
 
 
 def run(spec: dict) -> None:
@@ -56,6 +72,8 @@ def run(spec: dict) -> None:
                                learning_rate=spec.get("lr", 6e-4), augment=spec.get("augment", False),
                                checkpoint_every=1, keep=5)
     mesh = distributed.data_mesh() if spec.get("mesh") else None
+    if spec.get("from_step_2"):
+        copy_to_step_2(spec["from_step_2"], spec["out"])
     if spec.get("replay"):
         return replay(spec, model_config, train_config, images, labels, mesh)
     if spec.get("restored_dump"):  # the latest checkpoint as this device count restores it

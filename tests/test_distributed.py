@@ -25,7 +25,6 @@ import functools
 import json
 import os
 import re
-import shutil
 import socket
 import subprocess
 import sys
@@ -84,20 +83,28 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Uninterrupted runs: 1 device, the step-by-step replay (:func:`replayed`), then 4 devices
-    (one process), then 2 processes x 2 devices."""
+    """Uninterrupted runs: 1 device, the step-by-step replay (:func:`replayed`), 4 devices, then
+    the runs resumed at step 2 on the other device count (one process with 4 devices), and 2
+    processes x 2 devices."""
     root = tmp_path_factory.mktemp("distributed")
     one = {"out": str(root / "one"), "dump": str(root / "one.npz"), "mesh": False}
     replay = {"out": str(root / "unused"), "dump": str(root / "replay.npz"), "mesh": True,
               "replay": True, "steps": 5, "lr": 6e-4}
+    resumed = [{"out": str(root / name), "from_step_2": str(root / source), "resume": True,
+                "dump": str(root / f"{name}.npz"), "restored_dump": str(root / f"{name}-restored.npz"),
+                "mesh": devices == 4} for source, name, devices in RESUMED]
     _finish([_start({"out": str(root / "four"), "dump": str(root / "four.npz"), "mesh": True,
-                     "first": [one, replay]}, 4)])
+                     "first": [one, replay], "then": resumed}, 4)])
     port = _free_port()
     _finish([_start({"out": str(root / "two"), "dump": str(root / f"two-{i}.npz"), "mesh": True,
                      "coordinator": f"localhost:{port}", "num_processes": 2, "process_id": i},
                     2) for i in range(2)])
     loaded = {name: dict(np.load(root / f"{name}.npz")) for name in ("one", "four", "two-0", "two-1")}
     return root, loaded
+
+
+# Saved on one device count, resumed at step 2 on the other: (source run, resumed run, devices).
+RESUMED = (("four", "four-to-one", 1), ("one", "one-to-four", 4))
 
 
 # Step by step at lr 6e-4 (tests/distributed_worker.py's replay), per leaf, relative to the
@@ -285,12 +292,6 @@ def test_two_process_checkpoint_evaluates_on_one_device(runs, tmp_path):
     assert metrics["miou"] == pytest.approx(float(loaded["two-0"]["miou"]), abs=1e-4)
 
 
-def _resume_from_step_2(source: Path, target: Path) -> None:
-    shutil.copytree(source, target)
-    shutil.rmtree(target / "checkpoints" / "3")
-    shutil.rmtree(target / "best")  # step 3's; the resumed run saves its own
-
-
 def _path(key: str) -> str:
     """``"['opt_state'][0].mu['x']"`` and ``"['opt_state']['0']['mu']['x']"`` -> ``opt_state/0/mu/x``."""
     return re.sub(r"[\[\]'.]+", "/", key).strip("/")
@@ -304,14 +305,7 @@ def test_checkpoints_restore_across_device_counts(runs, replayed):
     from fsjax import checkpoint
 
     root, loaded = runs
-    _resume_from_step_2(root / "four", root / "four-to-one")
-    _resume_from_step_2(root / "one", root / "one-to-four")
-    to_one = {"out": str(root / "four-to-one"), "dump": str(root / "four-to-one.npz"),
-              "restored_dump": str(root / "four-to-one-restored.npz"), "mesh": False}
-    _finish([_start({"out": str(root / "one-to-four"), "dump": str(root / "one-to-four.npz"),
-                     "restored_dump": str(root / "one-to-four-restored.npz"), "resume": True,
-                     "mesh": True, "first": [to_one]}, 4)])
-    for source, name, devices in (("four", "four-to-one", 1), ("one", "one-to-four", 4)):
+    for source, name, devices in RESUMED:
         # the restored step-2 state is the saved one, bit for bit, placed on this device count
         restored = dict(np.load(root / f"{name}-restored.npz"))
         assert list(restored.pop("device_spans")) == [devices]
