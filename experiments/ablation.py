@@ -35,10 +35,13 @@ from fsjax.argtypes import non_negative_int  # noqa: E402
 NAME = "ablation"
 VARIANTS = (("full", True, True), ("no aux", False, True), ("no pyramid", True, False),
             ("neither", False, False))  # (name, aux, pyramid)
+# The smoke run trains the small network (width 0.25, one block per stage; its backbone is
+# random, the ImageNet file holding the full-width one): every code path at a fraction of the
+# compile time.
 QUICK = dict(size=32, epochs=1, samples_per_epoch=2, batch_size=2, seeds=(0,), train_frames=4,
-             val_frames=2, synthetic_n=2, repeats=2)
+             val_frames=2, synthetic_n=2, repeats=2, width=0.25, blocks_per_stage=1)
 FULL = dict(size=224, epochs=4, samples_per_epoch=368, batch_size=8, seeds=(0, 1),
-            train_frames=0, val_frames=0, synthetic_n=32, repeats=10)
+            train_frames=0, val_frames=0, synthetic_n=32, repeats=10, width=1.0, blocks_per_stage=0)
 METRICS = (("camvid", "miou"), ("camvid", "iou_free"), ("synthetic", "miou"),
            ("synthetic", "iou_free"))
 
@@ -129,7 +132,8 @@ def run(settings: dict, datasets: tuple, pretrained, variants=VARIANTS, log=None
     train_set, val_set, synthetic = datasets
     rows, costs = [], {}
     for name, aux, pyramid in variants:
-        model_config = ModelConfig(size=settings["size"], aux=aux, pyramid=pyramid)
+        model_config = ModelConfig(size=settings["size"], width=settings["width"],
+                                   blocks_per_stage=settings["blocks_per_stage"], aux=aux, pyramid=pyramid)
         for seed in settings["seeds"]:
             # one checkpoint, at the end (the run is thrown away afterwards); no val during it
             train_config = TrainConfig(
@@ -197,12 +201,15 @@ def section(rows, costs, settings, datasets, pretrained, argv, seconds) -> str:
     paper_size = (f"{full['params'] / 1e6:.2f} M parameters, {full['flops'] / 1e9:.2f} GFLOPs at "
                   f"224" if full else "not run")
     steps = total_steps(settings)
+    network = ("" if settings["width"] == 1.0 and not settings["blocks_per_stage"] else
+               f"the small network (width {settings['width']}, {settings['blocks_per_stage']} "
+               f"block(s) per stage), ")
     return "\n".join([
         "## Ablation: atrous pyramid and auxiliary edge input",
         "",
         common.provenance("ablation.py", argv) + f" Total {seconds / 60:.1f} min.",
         "",
-        f"Budget, the same for every variant and seed: size {settings['size']}, "
+        f"Budget, the same for every variant and seed: size {settings['size']}, {network}"
         f"{settings['epochs']} epochs x {settings['samples_per_epoch']} samples, batch "
         f"{settings['batch_size']} ({steps} steps), Adam 6e-4 with poly decay, BCE loss, "
         f"augmentation on; backbone from `{Path(pretrained).name if pretrained else 'none (random)'}`; "
@@ -231,7 +238,8 @@ def section(rows, costs, settings, datasets, pretrained, argv, seconds) -> str:
 def parse_args(argv):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
-                        help="CI smoke run: size 32, 1 step, 4 train / 2 val frames, seed 0")
+                        help="CI smoke run: the small network (width 0.25, one block per stage, "
+                             "random backbone) at size 32, 1 step, 4 train / 2 val frames, seed 0")
     parser.add_argument("--camvid", type=Path, default=common.CAMVID,
                         help="CamVid folder, SegNet layout (default ../shared/data/camvid)")
     parser.add_argument("--pretrained", default=str(common.PRETRAINED) if common.PRETRAINED.is_file() else None,
@@ -262,7 +270,7 @@ def parse_args(argv):
     variants = tuple(v for v in VARIANTS if args.variants is None or v[0] in args.variants)
     synthetic = args.synthetic or (f"synthetic:?seed=0&n={settings['synthetic_n']}"
                                    f"&width=480&height=360")
-    pretrained = None if args.no_pretrained else args.pretrained
+    pretrained = None if args.no_pretrained or args.quick else args.pretrained
     return args, settings, variants, synthetic, pretrained
 
 

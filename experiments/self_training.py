@@ -45,8 +45,8 @@ def pseudo_labels(checkpoint: str, frames: np.ndarray, free_above: float, obstac
     model = FreespaceNet(config)
     high, low = (float(np.log(p / (1 - p))) for p in (free_above, obstacle_below))
 
-    @jax.jit
-    def label(batch):
+    @jax.jit  # the weights as an argument: as constants they would be compiled into the program
+    def label(variables, batch):
         margin = free_threshold.free_margin(model, variables, batch)
         return jnp.where(margin > high, FREE,
                          jnp.where((margin < low) & jnp.isfinite(margin), OBSTACLE, IGNORE)
@@ -57,7 +57,7 @@ def pseudo_labels(checkpoint: str, frames: np.ndarray, free_above: float, obstac
         batch = frames[start:start + batch_size]
         missing = batch_size - len(batch)  # one compiled shape
         padded = np.concatenate([batch, np.zeros((missing,) + batch.shape[1:], batch.dtype)])
-        out.append(np.asarray(label(padded))[:len(batch)])
+        out.append(np.asarray(label(variables, padded))[:len(batch)])
     return np.concatenate(out)
 
 

@@ -116,9 +116,14 @@ def bilinear_kernel(size: int, in_features: int, features: int) -> np.ndarray:
 
 
 def bilinear_init(key, shape, dtype=jnp.float32):
-    """Flax initializer wrapper around :func:`bilinear_kernel` (the key is unused)."""
+    """Flax initializer of :func:`bilinear_kernel`'s values (the key is unused), computed in
+    the program from the 1D taps: as a constant, the decoder's 8x8x256x256 kernel would put
+    16 MB into every program that initialises the network."""
     del key
-    return jnp.asarray(bilinear_kernel(shape[0], shape[2], shape[3]), dtype)
+    size, _, in_features, features = shape
+    taps = jnp.asarray(ops.bilinear_taps(size))
+    diagonal = jnp.eye(in_features, features, dtype=jnp.float32)
+    return (jnp.outer(taps, taps)[:, :, None, None] * diagonal).astype(dtype)
 
 
 def _dtype(config: ModelConfig):

@@ -48,8 +48,10 @@ def test_suite_reports_every_figure_with_peer_ratios():
              bench.Peer("broken", "inference", "float32", _broken_peer),
              bench.Peer("numpy", "train", "float32", _numpy_peer)]
     seen = []
+    from helpers import SMALL  # the suite's machinery, not the network, is under test
+
     result = bench.run_suite(sizes=(32,), batches=(1,), dtypes=("float32",), repeats=2, train_size=None,
-                             peers=peers, on_result=seen.append)
+                             peers=peers, on_result=seen.append, config=SMALL)
     assert set(result) == {"machine", "settings", "results", "targets"}
     assert result["machine"]["cores"] >= 1 and result["machine"]["versions"]["jax"] == jax.__version__
     rows = {(r["task"], r["impl"]): r for r in result["results"]}

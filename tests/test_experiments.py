@@ -2,6 +2,7 @@
 common): the --quick runs, their tables, pictures and RESULTS.md sections (written into tmp_path,
 never into the repository's)."""
 
+import dataclasses
 import json
 import math
 
@@ -62,10 +63,10 @@ def test_ablation_quick_trains_and_scores(camvid_dir, tmp_path, capsys):
     for key in ("camvid_miou", "camvid_iou_free", "synthetic_miou", "synthetic_iou_free"):
         assert 0.0 <= row[key] <= 1.0
     cost = data["costs"]["neither"]
-    expected = model.count_params(model.abstract_variables(
-        ModelConfig(size=32, aux=False, pyramid=False))["params"])
-    assert cost["params"] == expected and cost["latency_ms"] > 0
-    assert cost["flops"] == model.count_flops(ModelConfig(size=224, aux=False, pyramid=False))
+    quick = ModelConfig(size=32, width=0.25, blocks_per_stage=1, aux=False, pyramid=False)
+    assert cost["params"] == model.count_params(model.abstract_variables(quick)["params"])
+    assert cost["latency_ms"] > 0
+    assert cost["flops"] == model.count_flops(dataclasses.replace(quick, size=224))
     text = results.read_text()
     assert "<!-- ablation:begin -->" in text and "| neither | no | no | 1 |" in text
     assert "ablation.py --quick" in text and "94.9 %" in text
@@ -186,11 +187,11 @@ def test_sim_to_real_figure_colours_each_kind_of_error(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def random_run(tmp_path_factory):
-    """A `fsjax train --out` folder with random weights at size 32 (logits not saturated)."""
-    from fsjax.config import ModelConfig
+    """A `fsjax train --out` folder with random weights of the small network (logits not
+    saturated)."""
+    from helpers import SMALL
 
-    config = ModelConfig(size=32)
-    return write_checkpoint(tmp_path_factory.mktemp("run"), config, random_variables(config))
+    return write_checkpoint(tmp_path_factory.mktemp("run"), SMALL, random_variables(SMALL))
 
 
 def test_free_threshold_curve_meets_fsjax_eval_at_one_half(random_run, capsys):
