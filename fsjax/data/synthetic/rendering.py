@@ -143,7 +143,8 @@ def render_batch(seeds: Sequence, width: int = 480, height: int = 360, motion_bl
                  boundary: bool = True, fixed_camera: bool = False, photos: str | None = None,
                  photo_floor: float = FLOOR_SHARE
                  ) -> tuple[RenderedFrame, list[CameraConfig], Scene]:
-    """Sample one scene per seed (host) and render them all (device, one jitted call).
+    """Sample one scene per seed (host) and render them (device: one jitted call, on CPU one
+    per frame).
 
     Args:
       seeds: ints or tuples of ints, one per frame (:func:`sample_scene`).
@@ -162,6 +163,13 @@ def render_batch(seeds: Sequence, width: int = 480, height: int = 360, motion_bl
                for seed in seeds]
     scenes = stack([s for s, _ in sampled])
     configs = [c for _, c in sampled]
-    frames = render(scenes, cameras(configs), width=width, height=height,
-                    sub_frames=3 if motion_blur else 1, boundary=boundary)
+    cams = cameras(configs)
+    options = dict(width=width, height=height, sub_frames=3 if motion_blur else 1, boundary=boundary)
+    if ray_chunk() is None:  # accelerators: the whole batch in one call
+        return render(scenes, cams, **options), configs, scenes
+    # CPU renders one frame after another in any case: a call per frame compiles one program per
+    # frame size, whatever the number of frames
+    one = lambda tree, i: jax.tree.map(lambda a: a[i:i + 1], tree)  # noqa: E731
+    parts = [render(one(scenes, i), one(cams, i), **options) for i in range(len(configs))]
+    frames = jax.tree.map(lambda *xs: jnp.asarray(np.concatenate(xs)), *parts)
     return frames, configs, scenes
