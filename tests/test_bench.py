@@ -79,9 +79,12 @@ def test_targets_are_checked_against_the_allowed_ratios():
     assert checks["onnxruntime"]["ratio"] == pytest.approx(1.2) and not checks["onnxruntime"]["met"]
 
 
-def test_cli_bench_json(capsys):
-    code = cli.main(["bench", "--size", "32", "--batch-size", "2", "--dtype", "bfloat16", "--repeats", "2",
-                     "--no-train", "--no-pipeline", "--no-peers", "--json"])
+def test_cli_bench_json(tmp_path, capsys):
+    from helpers import SMALL, random_variables, write_checkpoint
+
+    folder = write_checkpoint(tmp_path / "run", SMALL, random_variables(SMALL))  # the CLI, not the network
+    code = cli.main(["bench", "--checkpoint", str(folder), "--size", "32", "--batch-size", "2", "--dtype",
+                     "bfloat16", "--repeats", "2", "--no-train", "--no-pipeline", "--no-peers", "--json"])
     assert code == 0
     result = json.loads(capsys.readouterr().out)
     (row,) = result["results"]
