@@ -130,6 +130,10 @@ def test_transposed_convs_start_as_bilinear_upsampling():
     kernel = model.bilinear_kernel(8, 2, 2)
     assert kernel.shape == (8, 8, 2, 2)
     np.testing.assert_array_equal(kernel[:, :, 0, 1], 0)
+    # the initializer computes the same values in the program, also for in != out channels
+    for shape in ((8, 8, 2, 2), (8, 8, 3, 5), (8, 8, 5, 3)):
+        np.testing.assert_array_equal(jax.jit(model.bilinear_init, static_argnums=1)(None, shape),
+                                      model.bilinear_kernel(*shape[1:]))
     # a constant map stays constant away from the border after 4x bilinear upsampling
     x = jnp.ones((1, 6, 6, 2))
     up = model.Upsample4(2)
