@@ -11,6 +11,9 @@ the false-free rate on drop-off pixels: those whose first hit is a lower tread o
 bottom (a ledge's or stair's lower floor, a hole; :mod:`fsjax.data.synthetic`), and a pit's
 inner walls.
 
+``--checkpoint RUN`` (repeatable) scores trained models the same way, beside the teacher:
+a model trained on teacher labels must not inherit the teacher's blindness to drop-offs.
+
 The measurement and its reading: experiments/RESULTS.md, section ``teacher_dropoffs``.
 """
 
@@ -68,7 +71,10 @@ def main(argv=None) -> None:
     parser.add_argument("--split", default="test")
     parser.add_argument("--model", default=str(DEFAULT_MODEL))
     parser.add_argument("--free", default="floor,rug")
-    parser.add_argument("--min-confidence", type=float, nargs="+", default=[0.0, 0.6, 0.9])
+    parser.add_argument("--min-confidence", type=float, nargs="*", default=[0.0, 0.6, 0.9],
+                        help="teacher labellings to score (none: models only)")
+    parser.add_argument("--checkpoint", action="append", default=[],
+                        help="a trained run (or checkpoint) to score too; repeatable")
     args = parser.parse_args(argv)
 
     truth = load_dataset(args.data, args.split)
@@ -86,6 +92,15 @@ def main(argv=None) -> None:
               f"false free on drop-offs {result['false_free_dropoff']:.3f} "
               f"({result['dropoff_labelled']} of {result['dropoff_pixels']} drop-off pixels "
               f"labelled)")
+    for checkpoint in args.checkpoint:
+        from fsjax.api import load_predictor
+        predict = load_predictor(checkpoint)
+        prediction = np.concatenate([np.asarray(predict(truth.frames[i:i + 8]))
+                                     for i in range(0, len(truth), 8)])
+        result = scores(truth.labels, prediction, dropoff)
+        print(f"model {checkpoint}: IoU free {result['iou_free']:.3f}  false free "
+              f"{result['false_free']:.3f}  false free on drop-offs "
+              f"{result['false_free_dropoff']:.3f} ({result['dropoff_pixels']} drop-off pixels)")
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from fsjax import models
 from fsjax.config import ModelConfig, TrainConfig, from_dict, to_dict
 from fsjax.errors import FsjaxError
 
@@ -173,8 +174,10 @@ def _find(directory: Path) -> tuple[Path, str]:
     for candidate in (directory / BEST, directory / LAST, directory):
         if candidate.is_dir() and any(p.name.isdigit() for p in candidate.iterdir()):
             return candidate, candidate.name
+    shipped = ", ".join(models.names()) or "none"
     raise FsjaxError(f"{directory}: no checkpoint found (expected {BEST}/ or {LAST}/ with numbered "
-                     f"steps from `fsjax train --out {directory}`)")
+                     f"steps from `fsjax train --out {directory}`, or a shipped model's name: "
+                     f"{shipped})")
 
 
 def local_target(folder: Path, step: int) -> Any:
@@ -190,7 +193,10 @@ def local_target(folder: Path, step: int) -> Any:
 
 def saved_model_config(directory: Path) -> Optional[ModelConfig]:
     """The model config a run folder (or one of its checkpoint folders) was trained with, from
-    its newest step's meta; None when it has no checkpoint yet."""
+    its newest step's meta; None when it has no checkpoint yet. A shipped model's name
+    (:mod:`fsjax.models`) gives that model's config."""
+    if models.shipped(directory):
+        return models.load(directory)[0]
     try:
         folder, _ = _find(directory)
     except FsjaxError:
@@ -210,7 +216,10 @@ def load_for_inference(directory: Path, ema: bool = True) -> tuple[ModelConfig, 
     DIR is a training output folder (its ``best/`` is preferred, then ``checkpoints/``) or
     one of those folders itself. A run trained with a weight EMA (``TrainConfig.ema``) gives
     its EMA weights unless ``ema=False``; ``meta['weights']`` says which ("ema" / "trained").
+    DIR may also name a model that ships with fsjax (:mod:`fsjax.models`, e.g. ``indoor``).
     """
+    if models.shipped(directory):
+        return models.load(directory)
     folder, _ = _find(directory)
     mngr = manager(folder, keep=1_000_000, read_only=True)
     step = mngr.latest_step()

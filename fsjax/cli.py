@@ -20,6 +20,9 @@ from fsjax.errors import FsjaxError
 from fsjax.runtime import add_runtime_arguments
 
 
+
+CHECKPOINT_HELP = "a `fsjax train --out` folder, or a shipped model's name: indoor (fsjax.models)"
+
 def _model_config_from_args(args, size: int, recipe: str | None = None):
     """The ModelConfig of the model flags; ``recipe`` (train) sets the decoder flags not given."""
     from fsjax import recipes
@@ -362,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(run=cmd_train)
 
     ev = add_command("eval", help="metrics of a checkpoint on a dataset split")
-    ev.add_argument("--checkpoint", required=True, help="a `fsjax train --out` folder")
+    ev.add_argument("--checkpoint", required=True, help=CHECKPOINT_HELP)
     ev.add_argument("--data", required=True, help=_dataset_help("dataset spec"))
     ev.add_argument("--split", default="val", choices=("train", "val", "test"), help="split (default val)")
     ev.add_argument("--batch-size", type=positive_int, default=8, help="frames per batch (default 8)")
@@ -372,7 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(run=cmd_eval)
     inf = add_command("infer", help="run a checkpoint on images, a video or a camera: "
                               "overlays, bird's-eye plot, PCD, rosbag2, fps")
-    inf.add_argument("--checkpoint", required=True, help="a `fsjax train --out` folder")
+    inf.add_argument("--checkpoint", required=True, help=CHECKPOINT_HELP)
     inf.add_argument("--input", required=True,
                      help=f"what to run on: {frames.describe_sources()}".replace("%", "%%"))
     inf.add_argument("--out", required=True,
@@ -434,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.set_defaults(run=cmd_bench)
 
     ex = add_command("export", help="export a checkpoint as StableHLO or ONNX")
-    ex.add_argument("--checkpoint", required=True, help="a `fsjax train --out` folder")
+    ex.add_argument("--checkpoint", required=True, help=CHECKPOINT_HELP)
     ex.add_argument("--format", required=True, choices=("stablehlo", "onnx"), help="artifact format")
     ex.add_argument("--out", required=True, help="output file (.stablehlo / .onnx)")
     add_old_spelling(ex, "--batch", ex.add_argument(

@@ -51,7 +51,8 @@ class RuntimeOptions:
       runtime: one of RUNTIMES.
       precision: one of PRECISIONS; None: the checkpoint's dtype on jax, else float32.
       calibration: int8: dataset spec of the frames to calibrate on (when none is cached).
-      export_cache: folder of the cached ONNX exports (None: CHECKPOINT/export).
+      export_cache: folder of the cached ONNX exports (None: CHECKPOINT/export; for a shipped
+        model, :func:`fsjax.models.export_folder`).
       runtime_threads: threads of the ONNX runtime (None: all cores).
     """
 
@@ -201,8 +202,15 @@ def onnx_predictor(model: bytes | str | Path, config: ModelConfig, runtime: str,
 def cache_path(checkpoint: Path, step: int, size: int, precision: str,
                cache_dir: Path | None = None) -> Path:
     """Where the ONNX file of a checkpoint step lives (bfloat16 shares the float32 graph)."""
+    from fsjax import models
+
     graph = "int8" if precision == "int8" else "float32"
-    folder = Path(cache_dir) if cache_dir is not None else Path(checkpoint) / "export"
+    if cache_dir is not None:
+        folder = Path(cache_dir)
+    elif models.shipped(checkpoint):
+        folder = models.export_folder(checkpoint)
+    else:
+        folder = Path(checkpoint) / "export"
     return folder / f"freespacenet-step{step}-{size}-{graph}.onnx"
 
 

@@ -183,7 +183,7 @@ class FreespaceNode(Node):
         self._fallback = "the --camera file" if s["camera"] else "the default camera"
         if not s["checkpoint"]:
             raise FsjaxError("parameter 'checkpoint' (--checkpoint) is empty: give a "
-                             "`fsjax train --out` folder")
+                             "`fsjax train --out` folder or a shipped model's name (indoor)")
         model_config, variables, meta = checkpoint.load_for_inference(Path(s["checkpoint"]))
         predictor = runtime.predictor_from_args(
             runtime_arguments(s), model_config, variables, meta, log=self.get_logger().info)

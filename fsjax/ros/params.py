@@ -99,8 +99,8 @@ CAMERA = {f.name: f.default for f in dataclasses.fields(CameraConfig)}
 MOUNTING = ("height_m", "pitch_deg", "roll_deg", "yaw_deg", "x_m", "y_m", "max_range_m")
 
 TABLE: tuple[Parameter, ...] = (
-    Parameter("--checkpoint", "checkpoint", str, "", anything,
-              "a `fsjax train --out` folder (required)"),
+    Parameter("--checkpoint", "checkpoint", str, "indoor", anything,
+              "a `fsjax train --out` folder, or a shipped model's name (indoor: fsjax.models)"),
     Parameter("--runtime", "runtime", str, "jax", one_of(*RUNTIMES),
               "where the network runs: jax, onnxruntime or openvino"),
     Parameter("--precision", "precision", str, "", one_of("", *PRECISIONS),

@@ -3,7 +3,7 @@
 # live: ros2 param set applies it while the node runs; start: read at start.
 /**:
   ros__parameters:
-    checkpoint: ""  # start: a `fsjax train --out` folder (required)
+    checkpoint: "indoor"  # start: a `fsjax train --out` folder, or a shipped model's name (indoor: fsjax.models)
     runtime: "jax"  # start: where the network runs: jax, onnxruntime or openvino
     precision: ""  # start: float32, bfloat16 or int8; empty: the checkpoint's dtype on jax, else float32
     calibration: ""  # start: int8: dataset spec of the frames to calibrate on

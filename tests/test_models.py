@@ -1,0 +1,57 @@
+"""Shipped models by name: the packed file gives back the run's network (bfloat16 weights,
+float32 statistics), every loader accepts the name, and a user's folder of that name wins."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fsjax import checkpoint, models
+from fsjax.api import load_predictor
+from fsjax.errors import FsjaxError
+from helpers import SMALL, random_variables, write_checkpoint
+
+
+@pytest.fixture
+def shipped_folder(tmp_path, monkeypatch):
+    folder = tmp_path / "weights"
+    monkeypatch.setattr(models, "FOLDER", folder)
+    return folder
+
+
+def test_a_packed_run_loads_by_name_with_bfloat16_weights_and_exact_statistics(
+        tmp_path, shipped_folder, monkeypatch):
+    variables = random_variables(SMALL, seed=3, stats_noise=0.1)
+    run = write_checkpoint(tmp_path / "run", SMALL, variables)
+    path = models.write(run, "tiny", {"data": "random weights"})
+    assert path.parent == shipped_folder and models.names() == ("tiny",)
+    monkeypatch.chdir(tmp_path)
+
+    config, loaded, meta = checkpoint.load_for_inference("tiny")
+    assert config == SMALL and checkpoint.saved_model_config("tiny") == SMALL
+    assert meta["provenance"]["data"] == "random weights" and meta["weights"].startswith("shipped")
+    flat, flat_loaded = models._flatten(variables), models._flatten(loaded)
+    assert flat.keys() == flat_loaded.keys()
+    for key, value in flat.items():
+        if key.startswith("batch_stats"):
+            np.testing.assert_array_equal(flat_loaded[key], value, err_msg=key)
+        else:  # bfloat16 keeps 8 significant bits: relative error at most 2**-8
+            np.testing.assert_allclose(flat_loaded[key], value, rtol=2.0 ** -8, atol=0, err_msg=key)
+            assert flat_loaded[key].dtype == np.float32
+
+    frames = np.random.default_rng(0).integers(0, 255, (2, 40, 48, 3), np.uint8)
+    free = np.asarray(load_predictor("tiny")(frames))
+    reference = np.asarray(load_predictor(run)(frames))
+    assert free.shape == (2, 40, 48) and (free == reference).mean() > 0.95
+
+
+def test_a_folder_of_the_same_name_wins_and_unknown_names_list_the_shipped_ones(
+        tmp_path, shipped_folder, monkeypatch):
+    run = write_checkpoint(tmp_path / "run", SMALL, random_variables(SMALL))
+    models.write(run, "tiny", {})
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny").mkdir()
+    with pytest.raises(FsjaxError, match="tiny: no checkpoint found"):
+        checkpoint.load_for_inference("tiny")
+    with pytest.raises(FsjaxError, match="shipped model's name: tiny"):
+        checkpoint.load_for_inference("nothing-here")
