@@ -55,3 +55,22 @@ def test_a_folder_of_the_same_name_wins_and_unknown_names_list_the_shipped_ones(
         checkpoint.load_for_inference("tiny")
     with pytest.raises(FsjaxError, match="shipped model's name: tiny"):
         checkpoint.load_for_inference("nothing-here")
+
+
+def test_the_indoor_model_ships_compact_with_its_provenance_and_sees_rendered_floors():
+    from fsjax.data.spec import load_dataset
+    from fsjax.evaluate import confusion_matrix, metrics_from_confusion
+    from fsjax.ros.params import TABLE
+
+    assert "indoor" in models.names()
+    path = models.FOLDER / "indoor.npz"
+    assert path.stat().st_size <= 20e6
+    config, variables, meta = checkpoint.load_for_inference("indoor")
+    for field in ("data", "teacher", "licences", "command", "commit"):
+        assert meta["provenance"][field], field
+    assert next(p.default for p in TABLE if p.name == "checkpoint") == "indoor"
+    # rooms rendered with other seeds than any training frame; the exact masks score it
+    rooms = load_dataset("synthetic:?seed=7&n=4&width=320&height=240", "test")
+    free = np.asarray(load_predictor("indoor")(rooms.frames))
+    metrics = metrics_from_confusion(confusion_matrix(free, rooms.labels))
+    assert metrics["iou_free"] >= 0.8 and metrics["false_free"] <= 0.08, metrics
