@@ -12,7 +12,10 @@ bottom (a ledge's or stair's lower floor, a hole; :mod:`fsjax.data.synthetic`), 
 inner walls.
 
 ``--checkpoint RUN`` (repeatable) scores trained models the same way, beside the teacher:
-a model trained on teacher labels must not inherit the teacher's blindness to drop-offs.
+a model trained on teacher labels must not inherit the teacher's blindness to drop-offs. Any
+other labelled spec (e.g. ``nyu:DIR?min_floor=0.05&unlabelled=ignore --split test``) scores
+the teacher and the models on real frames, without the drop-off column (only the renderer
+knows which pixels see past a drop-off).
 
 The measurement and its reading: experiments/RESULTS.md, section ``teacher_dropoffs``.
 """
@@ -65,9 +68,18 @@ def scores(truth: np.ndarray, teacher: np.ndarray, dropoff: np.ndarray) -> dict:
             "dropoff_pixels": int(dropoff.sum()), "dropoff_labelled": int(on_drop.sum())}
 
 
+def dropoff_text(result: dict) -> str:
+    """The drop-off part of a printed line ('' where the frames have no drop-off map)."""
+    if not result["dropoff_pixels"]:
+        return ""
+    return (f"  false free on drop-offs {result['false_free_dropoff']:.3f} "
+            f"({result['dropoff_labelled']} of {result['dropoff_pixels']} drop-off pixels labelled)")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--data", default="synthetic:?seed=0&n=32", help="a synthetic spec")
+    parser.add_argument("--data", default="synthetic:?seed=0&n=32",
+                        help="a synthetic spec (with drop-off pixels), or any labelled spec")
     parser.add_argument("--split", default="test")
     parser.add_argument("--model", default=str(DEFAULT_MODEL))
     parser.add_argument("--free", default="floor,rug")
@@ -78,7 +90,10 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
 
     truth = load_dataset(args.data, args.split)
-    dropoff = dropoff_pixels(args.data, args.split, len(truth))
+    if args.data.startswith("synthetic"):
+        dropoff = dropoff_pixels(args.data, args.split, len(truth))
+    else:
+        dropoff = np.zeros(truth.labels.shape, bool)
     print(f"{args.data} [{args.split}]: {len(truth)} frames; drop-off pixels "
           f"{dropoff.mean():.2%}, in {int(dropoff.any(axis=(1, 2)).sum())} frames; "
           f"teacher {Path(args.model).name}, free={args.free}")
@@ -88,10 +103,8 @@ def main(argv=None) -> None:
         assert teacher.names == truth.names
         result = scores(truth.labels, teacher.labels, dropoff)
         print(f"min_confidence={threshold:g}: labelled {result['labelled']:.3f}  "
-              f"IoU free {result['iou_free']:.3f}  false free {result['false_free']:.3f}  "
-              f"false free on drop-offs {result['false_free_dropoff']:.3f} "
-              f"({result['dropoff_labelled']} of {result['dropoff_pixels']} drop-off pixels "
-              f"labelled)")
+              f"IoU free {result['iou_free']:.3f}  false free {result['false_free']:.3f}"
+              f"{dropoff_text(result)}")
     for checkpoint in args.checkpoint:
         from fsjax.api import load_predictor
         predict = load_predictor(checkpoint)
@@ -99,8 +112,7 @@ def main(argv=None) -> None:
                                      for i in range(0, len(truth), 8)])
         result = scores(truth.labels, prediction, dropoff)
         print(f"model {checkpoint}: IoU free {result['iou_free']:.3f}  false free "
-              f"{result['false_free']:.3f}  false free on drop-offs "
-              f"{result['false_free_dropoff']:.3f} ({result['dropoff_pixels']} drop-off pixels)")
+              f"{result['false_free']:.3f}{dropoff_text(result)}")
 
 
 if __name__ == "__main__":

@@ -261,3 +261,15 @@ def test_decoder_options_table_reads_the_lever_scores(tmp_path, capsys):
     macs = [float(row.split(" | ")[4].rstrip(" M").replace(",", "")) for row in rows]
     assert macs[3] < min(macs[1], macs[2]) <= max(macs[1], macs[2]) < macs[0]
     assert "<!-- decoder_options:begin -->" in results.read_text()
+
+
+def test_teacher_dropoffs_scores_a_model_as_fsjax_eval_does(random_run, capsys):
+    from fsjax import evaluate
+
+    spec = "synthetic:?n=3&width=64&height=48"
+    script = load("teacher_dropoffs")
+    script.main(["--data", spec, "--min-confidence", "--checkpoint", str(random_run)])
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    plain = evaluate.evaluate_checkpoint(random_run, spec, "test")
+    assert line.startswith(f"model {random_run}: IoU free {plain['iou_free']:.3f}  "
+                           f"false free {plain['false_free']:.3f}  false free on drop-offs"), line
