@@ -19,9 +19,8 @@ from fsjax.config import DECODERS, DTYPES, FEATURE_UPSAMPLES
 from fsjax.errors import FsjaxError
 from fsjax.runtime import add_runtime_arguments
 
-
-
 CHECKPOINT_HELP = "a `fsjax train --out` folder, or a shipped model's name: indoor (fsjax.models)"
+
 
 def _model_config_from_args(args, size: int, recipe: str | None = None):
     """The ModelConfig of the model flags; ``recipe`` (train) sets the decoder flags not given."""

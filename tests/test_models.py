@@ -3,6 +3,8 @@ float32 statistics), every loader accepts the name, and a user's folder of that 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -74,3 +76,17 @@ def test_the_indoor_model_ships_compact_with_its_provenance_and_sees_rendered_fl
     free = np.asarray(load_predictor("indoor")(rooms.frames))
     metrics = metrics_from_confusion(confusion_matrix(free, rooms.labels))
     assert metrics["iou_free"] >= 0.8 and metrics["false_free"] <= 0.08, metrics
+
+
+def test_a_shipped_models_onnx_exports_go_to_the_cache_not_the_package(
+        tmp_path, shipped_folder, monkeypatch):
+    from fsjax import runtime
+
+    run = write_checkpoint(tmp_path / "run", SMALL, random_variables(SMALL))
+    models.write(run, "tiny", {})
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("FSJAX_CACHE", str(tmp_path / "cache"))
+    path = runtime.cache_path(Path("tiny"), 1, 32, "int8")
+    assert path.parent.parent == tmp_path / "cache" / "shipped"
+    assert path.parent.name.startswith("tiny-") and path.name.endswith("-int8.onnx")
+    assert runtime.cache_path(run, 1, 32, "int8").parent == run / "export"
