@@ -243,4 +243,5 @@ def test_eval_with_a_bad_checkpoint_folder(tmp_path, capsys):
     assert rc == 2 and "Traceback" not in err
     assert err.strip().splitlines() == [
         f"fsjax: error: {tmp_path / 'norun'}: no checkpoint found (expected best/ or checkpoints/ "
-        f"with numbered steps from `fsjax train --out {tmp_path / 'norun'}`)"]
+        f"with numbered steps from `fsjax train --out {tmp_path / 'norun'}`, or a shipped "
+        f"model's name: indoor)"]
