@@ -242,7 +242,7 @@ def parse_args(argv):
                              "random backbone) at size 32, 1 step, 4 train / 2 val frames, seed 0")
     parser.add_argument("--camvid", type=Path, default=common.CAMVID,
                         help="CamVid folder, SegNet layout (default ../shared/data/camvid)")
-    parser.add_argument("--pretrained", default=str(common.PRETRAINED) if common.PRETRAINED.is_file() else None,
+    parser.add_argument("--pretrained",
                         help="MobileNetV2 .tflite for the backbone (default: ../shared/assets/"
                              "mobilenet_v2_1.0_224_quant.tflite when present)")
     parser.add_argument("--no-pretrained", action="store_true", help="random backbone")
@@ -270,7 +270,10 @@ def parse_args(argv):
     variants = tuple(v for v in VARIANTS if args.variants is None or v[0] in args.variants)
     synthetic = args.synthetic or (f"synthetic:?seed=0&n={settings['synthetic_n']}"
                                    f"&width=480&height=360")
-    pretrained = None if args.no_pretrained or args.quick else args.pretrained
+    if args.quick and args.pretrained:
+        parser.error("--pretrained: --quick trains the small network, which has no pretrained backbone")
+    default = str(common.PRETRAINED) if common.PRETRAINED.is_file() else None
+    pretrained = None if args.no_pretrained or args.quick else args.pretrained or default
     return args, settings, variants, synthetic, pretrained
 
 

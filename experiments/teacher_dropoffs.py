@@ -105,8 +105,9 @@ def main(argv=None) -> None:
         print(f"min_confidence={threshold:g}: labelled {result['labelled']:.3f}  "
               f"IoU free {result['iou_free']:.3f}  false free {result['false_free']:.3f}"
               f"{dropoff_text(result)}")
-    for checkpoint in args.checkpoint:
+    if args.checkpoint:
         from fsjax.api import load_predictor
+    for checkpoint in args.checkpoint:
         predict = load_predictor(checkpoint)
         prediction = np.concatenate([np.asarray(predict(truth.frames[i:i + 8]))
                                      for i in range(0, len(truth), 8)])

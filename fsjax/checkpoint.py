@@ -196,7 +196,7 @@ def saved_model_config(directory: Path) -> Optional[ModelConfig]:
     its newest step's meta; None when it has no checkpoint yet. A shipped model's name
     (:mod:`fsjax.models`) gives that model's config."""
     if models.shipped(directory):
-        return models.load(directory)[0]
+        return models.model_config(directory)
     try:
         folder, _ = _find(directory)
     except FsjaxError:

@@ -106,15 +106,25 @@ def unpack(entries: dict[str, np.ndarray], where: str) -> tuple[ModelConfig, dic
                           "batch_stats": variables["batch_stats"]}, meta
 
 
-def load(name: str | Path) -> tuple[ModelConfig, dict, dict]:
-    """Shipped model ``name`` -> (model config, ``{'params','batch_stats'}``, meta)."""
+def _read(name: str | Path, keys: Optional[list[str]] = None) -> dict[str, np.ndarray]:
+    """Entries ``keys`` (all by default) of shipped model ``name``'s file."""
     path = FOLDER / f"{name}{SUFFIX}"
     try:
         with np.load(path) as data:
-            entries = {key: data[key] for key in data.files}
-    except (OSError, ValueError) as error:
+            return {key: data[key] for key in (data.files if keys is None else keys)}
+    except (OSError, ValueError, KeyError) as error:
         raise FsjaxError(f"{path}: cannot read the shipped model ({error})") from error
-    return unpack(entries, str(path))
+
+
+def load(name: str | Path) -> tuple[ModelConfig, dict, dict]:
+    """Shipped model ``name`` -> (model config, ``{'params','batch_stats'}``, meta)."""
+    return unpack(_read(name), str(FOLDER / f"{name}{SUFFIX}"))
+
+
+def model_config(name: str | Path) -> ModelConfig:
+    """Shipped model ``name``'s config, read without its weights."""
+    meta = json.loads(bytes(_read(name, [META])[META]).decode())
+    return from_dict(ModelConfig, meta["model_config"], where=f"{FOLDER / name}{SUFFIX}: meta")
 
 
 def write(run: str | Path, name: str, provenance: dict) -> Path:
@@ -130,7 +140,7 @@ def write(run: str | Path, name: str, provenance: dict) -> Path:
     return path
 
 
-def main(argv=None) -> None:
+def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="Pack a training run as a shipped model.")
     parser.add_argument("run", help="training output folder")
     parser.add_argument("name", help="the model's name, e.g. indoor")
@@ -139,11 +149,16 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     try:
         provenance = json.loads(args.describe)
+        if not isinstance(provenance, dict):
+            raise FsjaxError(f"--describe: a JSON object is expected, not {type(provenance).__name__}")
+        path = write(args.run, args.name, provenance)
     except json.JSONDecodeError as error:
-        raise SystemExit(f"--describe: not JSON ({error})")
-    path = write(args.run, args.name, provenance)
+        parser.exit(2, f"fsjax.models: error: --describe: not JSON ({error})\n")
+    except FsjaxError as error:
+        parser.exit(2, f"fsjax.models: error: {error}\n")
     print(f"{path}: {path.stat().st_size / 1e6:.1f} MB")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -79,6 +79,10 @@ def test_ablation_missing_camvid_is_a_clear_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "nowhere" in err and "--camvid" in err
 
+    with pytest.raises(SystemExit) as exited:  # the small network has no pretrained backbone
+        ablation.main(["--quick", "--pretrained", str(tmp_path / "any.tflite")])
+    assert exited.value.code == 2 and "--pretrained" in capsys.readouterr().err
+
 
 def test_runtime_quick_tables(tmp_path, capsys):
     runtime = load("runtime")

@@ -90,3 +90,20 @@ def test_a_shipped_models_onnx_exports_go_to_the_cache_not_the_package(
     assert path.parent.parent == tmp_path / "cache" / "shipped"
     assert path.parent.name.startswith("tiny-") and path.name.endswith("-int8.onnx")
     assert runtime.cache_path(run, 1, 32, "int8").parent == run / "export"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["no-such-run", "tiny"], "no-such-run"),
+    (["RUN", "tiny", "--describe", "{not json"], "--describe: not JSON"),
+    (["RUN", "tiny", "--describe", "[1, 2]"], "--describe: a JSON object is expected"),
+])
+def test_the_packing_command_names_the_mistake_in_one_line_and_exits_2(
+        tmp_path, shipped_folder, capsys, args, message):
+    run = write_checkpoint(tmp_path / "run", SMALL, random_variables(SMALL))
+    args = [str(run) if a == "RUN" else str(tmp_path / a) if a == "no-such-run" else a for a in args]
+    with pytest.raises(SystemExit) as exited:
+        models.main(args)
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert not shipped_folder.exists() or models.names() == ()
