@@ -1,4 +1,5 @@
-"""``fsjax demo``: the whole system on synthetic scenes, no download — train, score, navigate.
+"""``fsjax demo``: the whole system on synthetic scenes, no download — train, score, navigate,
+and the shipped indoor model on the same scenes.
 
 Each stage is a library call (:func:`fsjax.train.train_and_evaluate`, :func:`fsjax.evaluate.evaluate`,
 :func:`fsjax.infer.run`), so the demo is also a worked example of the Python API.
@@ -24,6 +25,7 @@ PRESETS = {
              "batch": 8},
 }
 PRETRAINED_NAME = "mobilenet_v2_1.0_224_quant.tflite"
+SHIPPED = "indoor"  # the shipped model the demo also shows (fsjax.models)
 PRETRAINED_URL = ("https://github.com/google-coral/test_data/raw/master/"
                   "mobilenet_v2_1.0_224_quant.tflite")
 
@@ -104,6 +106,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0,
     navigated = infer.run(infer.InferOptions(checkpoint=str(run_dir), input=str(frames_dir / "images"),
                                              out=str(navigation), pcd=True, bag=True))
     visualize.write_png(out / "inputs.png", visualize.input_panels(held_out.frames[0], labels=True))
+    indoor = shipped_model_on(held_out, frames_dir / "images", out / SHIPPED)
     summary = {"out": str(out), "wall_s": round(time.perf_counter() - started, 1),
                "held_out_scenes": metrics["n_images"], "miou": metrics["miou"],
                "iou_free": metrics["iou_free"], "pretrained": str(weights) if weights else None,
@@ -111,9 +114,29 @@ def run(out: str | Path, quick: bool = False, seed: int = 0,
                "overlays": str(navigation / "overlays"),
                "pcd": str(navigation / "pcd"), "bag": str(navigation / BAG_NAME),
                "birdseye": str(navigation / "birdseye.png"), "inputs": str(out / "inputs.png"),
-               "scenes": str(frames_dir), "navigation": navigated["line"]}
+               "scenes": str(frames_dir), "navigation": navigated["line"], SHIPPED: indoor}
     checkpoint.write_json(out / "summary.json", summary)
     return summary
+
+
+def shipped_model_on(held_out, images: Path, out: Path, name: str = SHIPPED) -> dict | None:
+    """Shipped model ``name`` (trained on real rooms, not on these) scored on the demo's
+    held-out scenes and run through the navigation pipeline on them (its contact sheet in
+    ``out``); None when the package ships no model of that name."""
+    from fsjax import checkpoint, evaluate, infer, models
+    from fsjax.model import FreespaceNet
+    from fsjax.outputs import SHEET_NAME
+
+    if name not in models.names():
+        return None
+    print(f"\n== the shipped {name!r} model on the same scenes", file=sys.stderr)
+    model_config, variables, _ = checkpoint.load_for_inference(name)
+    metrics = evaluate.evaluate(FreespaceNet(model_config), variables, held_out.frames,
+                                held_out.labels)
+    shutil.rmtree(out, ignore_errors=True)
+    infer.run(infer.InferOptions(checkpoint=name, input=str(images), out=str(out)))
+    return {"name": name, "miou": metrics["miou"], "iou_free": metrics["iou_free"],
+            "contact_sheet": str(out / SHEET_NAME)}
 
 
 def summary_lines(summary: dict) -> list[str]:
@@ -124,5 +147,11 @@ def summary_lines(summary: dict) -> list[str]:
              f"  navigation: {summary['navigation'].removeprefix('fsjax infer: ')}"]
     keys = ("contact_sheet", "checkpoint", "scenes", "overlays", "birdseye", "pcd", "bag", "inputs")
     lines += [f"  {key.replace('_', ' '):<13} {summary[key]}" for key in keys]
+    shipped = summary.get(SHIPPED)
+    if shipped:
+        lines += [f"  the shipped {shipped['name']!r} model (trained on real rooms) on the same scenes: "
+                  f"mIoU {shipped['miou']:.3f}, freespace IoU {shipped['iou_free']:.3f}; "
+                  f"contact sheet {shipped['contact_sheet']}",
+                  f"  on your own frames: fsjax infer --checkpoint {shipped['name']} --input DIR --out out/"]
     lines.append(f"  {'summary':<13} {Path(summary['out']) / 'summary.json'}")
     return lines

@@ -61,6 +61,13 @@ def test_demo_quick_writes_every_output(tmp_path, assets_dir):
     np.testing.assert_array_equal(cloud.numpy(("x", "y", "z")), points)
     np.testing.assert_array_equal(cloud.numpy(("intensity",))[:, 0], intensity)
     assert (out / "navigation" / "points_bag").is_dir()
+    # the shipped indoor model on the same held-out scenes (it never saw a rendered room of
+    # this split; measured 0.829 / 0.836), above what a network calling all the floor free scores
+    shipped = summary["indoor"]
+    print("shipped indoor model on the demo's scenes:", shipped)
+    assert shipped["miou"] >= MIOU_FLOOR and shipped["iou_free"] >= IOU_FREE_FLOOR, shipped
+    assert cv2.imread(shipped["contact_sheet"]).shape == sheet.shape
+    assert "the shipped 'indoor' model" in printed and "--checkpoint indoor" in printed
     check_bag(out / "navigation", frames=8, first_cloud_points=len(points))
 
 
