@@ -87,6 +87,10 @@ def test_label_logic_on_a_made_up_class_map():
                                   [[OBSTACLE, FREE, FREE, IGNORE], [IGNORE] * 4])
     np.testing.assert_array_equal(classes.teacher_labels(class_map, probabilities, table, 0.0),
                                   [[OBSTACLE, FREE, FREE, IGNORE]] * 2)
+    # unsure=obstacle: free only where the teacher is sure; an ignored class stays ignored
+    np.testing.assert_array_equal(
+        classes.teacher_labels(class_map, probabilities, table, 0.6, unsure=OBSTACLE),
+        [[OBSTACLE, FREE, FREE, IGNORE], [OBSTACLE, OBSTACLE, OBSTACLE, IGNORE]])
     np.testing.assert_array_equal(classes.teacher_labels(class_map, None, table, 0.6),
                                   [[OBSTACLE, FREE, FREE, IGNORE]] * 2)
 
@@ -121,6 +125,11 @@ def test_low_confidence_pixels_of_the_real_model_are_ignored(assets_dir, frame_d
     surest = load_dataset(spec + "0.95", "train").labels
     kept = sure != IGNORE
     np.testing.assert_array_equal(sure[kept], every[kept])  # kept labels are unchanged
+    # unsure=obstacle: the same labels where sure, obstacle where not (cached apart)
+    safe = load_dataset(spec + "0.6&unsure=obstacle", "train")
+    np.testing.assert_array_equal(safe.labels[kept], every[kept])
+    assert (safe.labels[~kept] == OBSTACLE).all() and (safe.labels != IGNORE).all()
+    assert "unsure=obstacle" in safe.source and (load_dataset(spec + "0.6", "train").labels == sure).all()
     assert (every == IGNORE).sum() == 0  # nothing ignored by default names at 0
     assert 0 < (sure == IGNORE).sum() < (surest == IGNORE).sum() < sure.size
 
@@ -196,6 +205,8 @@ def test_the_built_in_class_names_are_the_label_file(assets_dir):
     ("model=MODEL&ignore=floor", r"^teacher: class 'floor' is in both 'free' and 'ignore'$"),
     ("model=MODEL&min_confidence=1.5", r"^teacher: option 'min_confidence' must be a number "
                                        r"from 0 to 1, got '1\.5'$"),
+    ("model=MODEL&unsure=free", r"^teacher: option 'unsure' must be one of ignore, obstacle, got "
+                                r"'free'$"),
     ("free=floor", r"^teacher: needs option 'model=PATH\.tflite'"),
     ("model=MODEL&n=5", r"^teacher: unknown option\(s\) n; known: model,"),
 ])

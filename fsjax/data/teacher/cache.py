@@ -24,13 +24,14 @@ from fsjax.data.decode import cache_dir
 VERSION = 1  # bump when the same inputs would give other labels
 
 
-def labelling_folder(model_sha256: str, table: np.ndarray, min_confidence: float
-                     ) -> Optional[Path]:
+def labelling_folder(model_sha256: str, table: np.ndarray, min_confidence: float,
+                     unsure: str = "ignore") -> Optional[Path]:
     """The folder of one labelling's entries, or None when the disk cache is off."""
     root = cache_dir()
     if root is None:
         return None
-    text = json.dumps([VERSION, model_sha256, table.tolist(), float(min_confidence)])
+    key = [VERSION, model_sha256, table.tolist(), float(min_confidence)]
+    text = json.dumps(key if unsure == "ignore" else key + [unsure])  # older keys stay valid
     return root / "teacher" / hashlib.sha256(text.encode()).hexdigest()[:32]
 
 

@@ -97,9 +97,10 @@ def label_probabilities(logits: np.ndarray, table: np.ndarray) -> np.ndarray:
 
 
 def teacher_labels(classes: np.ndarray, probabilities: np.ndarray | None, table: np.ndarray,
-                   min_confidence: float) -> np.ndarray:
-    """A frame's labels: each pixel's class through ``table``, ``IGNORE`` where the label's own
-    probability is below ``min_confidence``.
+                   min_confidence: float, unsure: int = IGNORE) -> np.ndarray:
+    """A frame's labels: each pixel's class through ``table``, ``unsure`` (``IGNORE``, or
+    ``OBSTACLE``: free only where the teacher is sure) where the label's own probability is
+    below ``min_confidence``.
 
     Args:
       classes: ``(H, W)`` integer class map.
@@ -107,6 +108,7 @@ def teacher_labels(classes: np.ndarray, probabilities: np.ndarray | None, table:
         (:func:`label_probabilities`), or None: no pixel is ignored for its confidence.
       table: ``(C,) uint8`` (:func:`class_table`).
       min_confidence: 0..1; 0 keeps every label.
+      unsure: the label of an unsure pixel, ``IGNORE`` or ``OBSTACLE``.
 
     Returns:
       ``(H, W) uint8``: ``OBSTACLE``, ``FREE`` or ``IGNORE``.
@@ -115,5 +117,5 @@ def teacher_labels(classes: np.ndarray, probabilities: np.ndarray | None, table:
     if probabilities is None or min_confidence <= 0:
         return labels
     confidence = np.where(labels == FREE, probabilities[..., 1], probabilities[..., 0])
-    unsure = (labels != IGNORE) & (confidence < min_confidence)
-    return np.where(unsure, np.uint8(IGNORE), labels)
+    unsure_pixels = (labels != IGNORE) & (confidence < min_confidence)
+    return np.where(unsure_pixels, np.uint8(unsure), labels)
