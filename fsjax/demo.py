@@ -122,12 +122,13 @@ def run(out: str | Path, quick: bool = False, seed: int = 0,
 def shipped_model_on(held_out, images: Path, out: Path, name: str = SHIPPED) -> dict | None:
     """Shipped model ``name`` (trained on real rooms, not on these) scored on the demo's
     held-out scenes and run through the navigation pipeline on them (its contact sheet in
-    ``out``); None when the package ships no model of that name."""
+    ``out``); None when the package ships no model of that name or a folder of that name in
+    the working directory stands for it."""
     from fsjax import checkpoint, evaluate, infer, models
     from fsjax.model import FreespaceNet
     from fsjax.outputs import SHEET_NAME
 
-    if name not in models.names():
+    if models.shipped(name) is None:
         return None
     print(f"\n== the shipped {name!r} model on the same scenes", file=sys.stderr)
     model_config, variables, _ = checkpoint.load_for_inference(name)
