@@ -36,8 +36,8 @@ class TrainLog:
         self._last = (start_step, time.perf_counter())
         self._board = None
         if files:
-            from tensorboardX import SummaryWriter
-            self._board = SummaryWriter(str(Path(out_dir) / "tensorboard"))
+            from fsjax.event_file import ScalarWriter
+            self._board = ScalarWriter(Path(out_dir) / "tensorboard")
         self._bar = None
         if progress:
             from tqdm import tqdm
@@ -59,6 +59,7 @@ class TrainLog:
                                           **values, "images_per_s": images_per_s}) + "\n")
                     for key in ("loss", "lr", "grad_norm"):
                         self._board.add_scalar(f"train/{key}", values[key], done)
+            self._board.flush()
         if self._bar is not None:
             values = records[-1][1]
             self._bar.update(step - self._bar.n)
@@ -75,6 +76,7 @@ class TrainLog:
                 log.write(json.dumps({"epoch": epoch, "val": metrics}) + "\n")
             for key, value in metrics.items():
                 self._board.add_scalar(f"val/{key}", value, epoch)
+            self._board.flush()
 
     def close(self) -> None:
         if self._bar is not None:
