@@ -29,7 +29,7 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 # And XLA:CPU's loop emitters instead of its MLIR fusion emitters: they compile a train step
 # 2-3x faster on one core (the MLIR emitters compile fusions in parallel threads, which a
-# worker per core cannot use). `fsjax demo` (tests/test_demo.py) runs with the defaults.
+# worker per core cannot use). `fsjax demo` (tests/test_demo.py) keeps the passes on.
 TEST_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()

@@ -26,13 +26,14 @@ IOU_FREE_FLOOR = 0.80
 
 
 def test_demo_quick_writes_every_output(tmp_path, assets_dir):
-    # run as a user runs it: in a process of its own, with XLA's optimisation passes on and its
-    # default emitters (the test session turns both off; the passes on: 134 s against 101 s
-    # for the whole demo); the demo finds the ImageNet file in $FSJAX_ASSETS
+    # run as a user runs it: in a process of its own, with XLA's optimisation passes on (the
+    # test session turns them off; its 36 training steps run 4x slower without them) and the
+    # session's loop emitters (the same functions, compiled in less CPU time: RESULTS `tests`);
+    # the demo finds the ImageNet file in $FSJAX_ASSETS
     out = tmp_path / "demo"
     env = dict(os.environ, FSJAX_ASSETS=str(assets_dir))
     env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)
-    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "").replace(TEST_XLA_FLAGS, "").strip()
+    assert TEST_XLA_FLAGS in env["XLA_FLAGS"]
     done = subprocess.run([sys.executable, "-m", "fsjax.cli", "demo", "--quick", "--out", str(out)],
                           env=env, cwd=REPO, capture_output=True, text=True, timeout=1800)
     assert done.returncode == 0, done.stderr[-4000:]
