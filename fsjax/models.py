@@ -33,6 +33,11 @@ META = "__meta__"
 SEPARATOR = "/"
 
 
+def _file(name: str | Path) -> Path:
+    """Where shipped model ``name`` is stored."""
+    return FOLDER / f"{name}{SUFFIX}"
+
+
 def names() -> tuple[str, ...]:
     """The shipped models' names."""
     return tuple(sorted(p.stem for p in FOLDER.glob(f"*{SUFFIX}")))
@@ -43,7 +48,7 @@ def shipped(name: str | Path) -> Optional[Path]:
     user's run) or no shipped model has that name."""
     if Path(name).exists() or str(name) not in names():
         return None
-    return FOLDER / f"{name}{SUFFIX}"
+    return _file(name)
 
 
 def export_folder(name: str | Path) -> Path:
@@ -52,7 +57,7 @@ def export_folder(name: str | Path) -> Path:
     HASH is the file's, so a newer model never reuses an older one's exports."""
     from fsjax.data.decode import cache_dir
 
-    digest = hashlib.sha256((FOLDER / f"{name}{SUFFIX}").read_bytes()).hexdigest()[:12]
+    digest = hashlib.sha256(_file(name).read_bytes()).hexdigest()[:12]
     root = cache_dir() or Path(tempfile.gettempdir()) / "fsjax"
     return root / "shipped" / f"{name}-{digest}"
 
@@ -89,10 +94,15 @@ def pack(model_config: ModelConfig, variables: dict, provenance: dict) -> dict[s
     return entries
 
 
+def _meta(entries: dict[str, np.ndarray], where: str) -> tuple[ModelConfig, dict]:
+    """The meta entry of :func:`pack`'s entries -> (model config, meta)."""
+    meta = json.loads(bytes(entries[META]).decode())
+    return from_dict(ModelConfig, meta["model_config"], where=f"{where}: meta"), meta
+
+
 def unpack(entries: dict[str, np.ndarray], where: str) -> tuple[ModelConfig, dict, dict]:
     """:func:`pack`'s entries -> (model config, float32 variables, meta)."""
-    meta = json.loads(bytes(entries[META]).decode())
-    model_config = from_dict(ModelConfig, meta["model_config"], where=f"{where}: meta")
+    model_config, meta = _meta(entries, where)
     flat = {}
     for path, value in entries.items():
         if path == META:
@@ -108,7 +118,7 @@ def unpack(entries: dict[str, np.ndarray], where: str) -> tuple[ModelConfig, dic
 
 def _read(name: str | Path, keys: Optional[list[str]] = None) -> dict[str, np.ndarray]:
     """Entries ``keys`` (all by default) of shipped model ``name``'s file."""
-    path = FOLDER / f"{name}{SUFFIX}"
+    path = _file(name)
     try:
         with np.load(path) as data:
             return {key: data[key] for key in (data.files if keys is None else keys)}
@@ -118,13 +128,12 @@ def _read(name: str | Path, keys: Optional[list[str]] = None) -> dict[str, np.nd
 
 def load(name: str | Path) -> tuple[ModelConfig, dict, dict]:
     """Shipped model ``name`` -> (model config, ``{'params','batch_stats'}``, meta)."""
-    return unpack(_read(name), str(FOLDER / f"{name}{SUFFIX}"))
+    return unpack(_read(name), str(_file(name)))
 
 
 def model_config(name: str | Path) -> ModelConfig:
     """Shipped model ``name``'s config, read without its weights."""
-    meta = json.loads(bytes(_read(name, [META])[META]).decode())
-    return from_dict(ModelConfig, meta["model_config"], where=f"{FOLDER / name}{SUFFIX}: meta")
+    return _meta(_read(name, [META]), str(_file(name)))[0]
 
 
 def write(run: str | Path, name: str, provenance: dict) -> Path:
@@ -134,7 +143,7 @@ def write(run: str | Path, name: str, provenance: dict) -> Path:
 
     model_config, variables, meta = load_for_inference(Path(run))
     provenance = {**provenance, "trained_steps": meta.get("step"), "weights": meta["weights"]}
-    path = FOLDER / f"{name}{SUFFIX}"
+    path = _file(name)
     FOLDER.mkdir(exist_ok=True)
     np.savez_compressed(path, **pack(model_config, variables, provenance))
     return path
