@@ -6,6 +6,7 @@ import functools
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from fsjax.config import to_dict
 from fsjax.data.dataset import Dataset, SPLITS
@@ -39,12 +40,16 @@ def load_synthetic(split: str = "train", seed: int = 0, n: int | None = None, wi
     n = DEFAULT_SIZES[split] if n is None else n
     seeds = [split_seed(seed, split, i) for i in range(n)]
     images, labels = [], []
-    for start in range(0, n, batch):
-        frames, _, _ = render_batch(seeds[start:start + batch], width, height, motion_blur,
-                                    boundary=False, fixed_camera=fixed_camera, photos=photos,
-                                    photo_floor=photo_floor)
-        images.append(np.asarray(frames.rgb))
-        labels.append(np.asarray(frames.free))
+    # a bar on a terminal, as decoding shows one: a large split renders for minutes
+    with tqdm(total=n, desc=f"rendering synthetic {split} scenes", unit="frame", disable=None,
+              leave=False) as bar:
+        for start in range(0, n, batch):
+            frames, _, _ = render_batch(seeds[start:start + batch], width, height, motion_blur,
+                                        boundary=False, fixed_camera=fixed_camera, photos=photos,
+                                        photo_floor=photo_floor)
+            images.append(np.asarray(frames.rgb))
+            labels.append(np.asarray(frames.free))
+            bar.update(len(seeds[start:start + batch]))
     frames_np, labels_np = np.concatenate(images), np.concatenate(labels)
     frames_np = np.stack([jpeg_artefacts(frame, key) for frame, key in zip(frames_np, seeds)])
     frames_np.setflags(write=False)
