@@ -44,12 +44,13 @@ def load_synthetic(split: str = "train", seed: int = 0, n: int | None = None, wi
     with tqdm(total=n, desc=f"rendering synthetic {split} scenes", unit="frame", disable=None,
               leave=False) as bar:
         for start in range(0, n, batch):
-            frames, _, _ = render_batch(seeds[start:start + batch], width, height, motion_blur,
-                                        boundary=False, fixed_camera=fixed_camera, photos=photos,
+            chunk = seeds[start:start + batch]
+            frames, _, _ = render_batch(chunk, width, height, motion_blur, boundary=False,
+                                        fixed_camera=fixed_camera, photos=photos,
                                         photo_floor=photo_floor)
             images.append(np.asarray(frames.rgb))
             labels.append(np.asarray(frames.free))
-            bar.update(len(seeds[start:start + batch]))
+            bar.update(len(chunk))
     frames_np, labels_np = np.concatenate(images), np.concatenate(labels)
     frames_np = np.stack([jpeg_artefacts(frame, key) for frame, key in zip(frames_np, seeds)])
     frames_np.setflags(write=False)
