@@ -475,8 +475,8 @@ def abstract_variables(config: ModelConfig):
 
 @functools.lru_cache(maxsize=16)
 def _abstract_variables(config: ModelConfig, x64: bool):
-    image, aux = input_shapes(config)
-    return jax.eval_shape(FreespaceNet(config).init, jax.random.PRNGKey(0), image, aux)
+    # the jitted initialisation's own trace, which a later init_variables(config) then reuses
+    return _jitted_init(config, 1).eval_shape(jax.ShapeDtypeStruct((2,), jnp.uint32))
 
 
 def count_params(params) -> int:

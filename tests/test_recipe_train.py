@@ -52,7 +52,9 @@ def test_ema_resumes_exactly_and_is_what_inference_loads(tmp_path):
 
 def test_ema_follows_its_recursion():
     images, labels = tiny_dataset()
-    config = TrainConfig(epochs=2, samples_per_epoch=8, batch_size=4, augment=False, ema=0.99)
+    # augmentation on, as in the resume test above: the EMA's recursion does not depend on the
+    # frames, and the two tests then run one compiled train step
+    config = TrainConfig(epochs=2, samples_per_epoch=8, batch_size=4, ema=0.99)
     model_config = SMALL
     state = train.create_train_state(model_config, config)
     assert state.ema is not None and state.ema["params"] is not None
