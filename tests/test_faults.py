@@ -1,9 +1,10 @@
 """Training faults: no fault loses more than the work since the last checkpoint, and each
 ends with exit status 2 and one message (or, for kill -9, a clean ``--resume``).
 
-The real trainings run ``fsjax train`` in subprocesses (the small size-32 network of
-tests/helpers.py, batch 2, 4 steps, a checkpoint every step), several at once, sharing the test
-run's persistent JAX compilation cache so that only the first one compiles:
+The real trainings run ``fsjax train`` (the small size-32 network of tests/helpers.py, batch 2,
+4 steps, a checkpoint every step), several at once, sharing the test run's persistent JAX
+compilation cache so that only the first one compiles; those that are killed, or run beside
+the others, in subprocesses, the NaN run and the last resume in the test's own process:
 
 * an uninterrupted reference run (the others start once it has saved its first step, and
   its compiled programs with it);
@@ -59,9 +60,28 @@ def environment(**extra) -> dict:
     return env
 
 
+def train_args(data: Path, out: Path, *extra) -> list[str]:
+    return ["train", "--data", f"folder:{data}", "--out", str(out), *FLAGS, *extra]
+
+
 def train_command(data: Path, out: Path, *extra) -> list[str]:
-    return [sys.executable, "-m", "fsjax.cli", "train", "--data", f"folder:{data}",
-            "--out", str(out), *FLAGS, *extra]
+    return [sys.executable, "-m", "fsjax.cli", *train_args(data, out, *extra)]
+
+
+def train_here(args: list[str], log: Path) -> int:
+    """``fsjax train`` in this process, what it prints kept in ``log``: the runs that need no
+    process of their own (no kill) share one trace of the train step instead of paying a
+    process start-up each."""
+    saved = os.environ.get("FSJAX_CACHE")
+    os.environ["FSJAX_CACHE"] = "off"  # as the subprocesses: conftest's XLA cache
+    try:
+        with open(log, "w") as file, contextlib.redirect_stdout(file), contextlib.redirect_stderr(file):
+            return main(args)
+    finally:
+        if saved is None:
+            del os.environ["FSJAX_CACHE"]
+        else:
+            os.environ["FSJAX_CACHE"] = saved
 
 
 class Run:
@@ -152,7 +172,6 @@ def runs(tmp_path_factory):
     # the others start once the reference has saved a step: its train step is then in the
     # persistent compilation cache, so they load it instead of all compiling it at once
     wait_for(root / "reference" / checkpoint.LAST / "1", reference.process, must_run=False)
-    nan = Run(train_command(data, root / "nan", "--lr", "1e30"), root / "nan.log")
 
     # 1. SIGKILL from outside, during training, once checkpoint 1 exists.
     out = root / "killed"
@@ -169,17 +188,19 @@ def runs(tmp_path_factory):
     # 2. resumed, and killed by itself in the middle of writing checkpoint 3
     second = Run(train_command(data, out, "--resume"), root / "killed-2.log",
                  **{checkpoint.KILL_IN_SAVE_ENV: "3"})
-    result["nan_rc"] = nan.wait()
     full_disk = start_full_disk(root / "disk", data)
+    # meanwhile, in this process: the run whose loss becomes NaN
+    result["nan_rc"] = train_here(train_args(data, root / "nan", "--lr", "1e30"), root / "nan.log")
     result["kill_in_save_rc"] = second.wait()
     result["steps_after_kill_in_save"] = steps(out)
     result["loadable_after_kill_in_save"] = checkpoint.load_for_inference(out)[2]["step"]
 
-    # 3. resumed to the end
-    third = Run(train_command(data, out, "--resume"), root / "killed-3.log")
-    result["resumed_rc"], result["reference_rc"] = third.wait(), reference.wait()
+    # 3. resumed to the end (in this process, as the NaN run: the same compiled step)
+    result["resumed_rc"] = train_here(train_args(data, out, "--resume"), root / "killed-3.log")
+    result["reference_rc"] = reference.wait()
     result["full_disk_rc"] = full_disk.wait() if full_disk else None
-    result["logs"] = {run.log.name: run.output for run in (reference, nan, first, second, third)}
+    result["logs"] = {run.log.name: run.output for run in (reference, first, second)}
+    result["logs"].update({name: (root / name).read_text() for name in ("nan.log", "killed-3.log")})
     return result
 
 
