@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from fsjax import collector
 from fsjax.argtypes import (add_old_spelling, integer_at_least, model_size, non_negative_int,
                             positive_float, positive_int)
 from fsjax.config import DECODERS, DTYPES, FEATURE_UPSAMPLES
@@ -480,6 +481,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    collector.tune()
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.kernels:

@@ -35,6 +35,12 @@ if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
 
 
+# The collector as fsjax's commands tune it (fsjax.collector): the workers trace for minutes.
+from fsjax import collector  # noqa: E402 (after the environment above: it imports no jax)
+
+collector.tune()
+
+
 # Compile time per test (`--compile-report N`): JAX's tracing, lowering and XLA compile
 # events, summed over each test's setup, call and teardown in the test's own process (the
 # subprocesses a test starts compile on their own and are not counted).

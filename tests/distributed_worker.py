@@ -34,7 +34,8 @@ def validation_set():
 
 
 def main(spec: dict) -> None:
-    from fsjax import distributed
+    from fsjax import collector, distributed
+    collector.tune()  # as fsjax's commands
     if spec.get("num_processes"):
         distributed.initialize(spec["coordinator"], spec["num_processes"], spec["process_id"],
                                timeout_s=60)

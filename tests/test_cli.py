@@ -98,3 +98,18 @@ def test_lists_are_space_separated(capsys):
     with pytest.raises(SystemExit):
         cli.build_parser().parse_args(["eval-nav", "--points", "16,32"])
     assert "--points" in capsys.readouterr().err
+
+
+def test_commands_run_with_the_tuned_collector(capsys):
+    import gc
+
+    from fsjax import collector
+
+    before = gc.get_threshold()
+    try:
+        gc.set_threshold(700, 10, 10)  # the interpreter's defaults
+        with pytest.raises(SystemExit):
+            cli.main(["info", "--help"])
+        assert gc.get_threshold() == collector.THRESHOLDS
+    finally:
+        gc.set_threshold(*before)
