@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import gc
 
-THRESHOLDS = (100_000, 50, 1000)  # allocations before a young pass; young, middle passes before the next
+# (allocations before a youngest-generation pass, such passes before a middle one, middle
+# passes before an oldest one); the interpreter's own are (700, 10, 10)
+THRESHOLDS = (100_000, 50, 1000)
 
 
 def tune() -> None:

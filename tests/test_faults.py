@@ -72,16 +72,10 @@ def train_here(args: list[str], log: Path) -> int:
     """``fsjax train`` in this process, what it prints kept in ``log``: the runs that need no
     process of their own (no kill) share one trace of the train step instead of paying a
     process start-up each."""
-    saved = os.environ.get("FSJAX_CACHE")
-    os.environ["FSJAX_CACHE"] = "off"  # as the subprocesses: conftest's XLA cache
-    try:
-        with open(log, "w") as file, contextlib.redirect_stdout(file), contextlib.redirect_stderr(file):
-            return main(args)
-    finally:
-        if saved is None:
-            del os.environ["FSJAX_CACHE"]
-        else:
-            os.environ["FSJAX_CACHE"] = saved
+    with pytest.MonkeyPatch.context() as patch, open(log, "w") as file, \
+            contextlib.redirect_stdout(file), contextlib.redirect_stderr(file):
+        patch.setenv("FSJAX_CACHE", "off")  # as the subprocesses: conftest's XLA cache
+        return main(args)
 
 
 class Run:
