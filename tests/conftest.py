@@ -31,8 +31,13 @@ os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 # 2-3x faster on one core (the MLIR emitters compile fusions in parallel threads, which a
 # worker per core cannot use). `fsjax demo` (tests/test_demo.py) keeps the passes on.
 TEST_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+# And each program's machine code generated in one piece rather than split for parallel
+# threads: with the passes off, a train step's compile takes 12-21 % less CPU. (The demo's
+# test drops it: with the passes on, it cost the demo 3 % more CPU and 20 % more wall time.)
+ONE_PIECE_CODEGEN_FLAG = "--xla_cpu_parallel_codegen_split_count=1"
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
+    os.environ["XLA_FLAGS"] = (f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS} "
+                               f"{ONE_PIECE_CODEGEN_FLAG}").strip()
 
 
 # The collector as fsjax's commands tune it (fsjax.collector): the workers trace for minutes.

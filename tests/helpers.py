@@ -83,6 +83,22 @@ def load_experiment(name: str):
     return module
 
 
+# XLA's own transposed convolution (the plain network, ``kernels="xla"``, that the fast forms are
+# scored against) compiles to a naive loop when XLA's backend optimisation is off, as the test
+# session compiles (tests/conftest.py): 1.6 s per 64x64 frame, 99 % of the plain network's time.
+# Its float32 programs compile at backend level 1 instead (RESULTS `tests`); float64 ones stay
+# at level 0, where the plain and the fast network's gradients agree to 1.6e-13 (at level 1,
+# 3.9e-8: no longer a reference for the fast forms' hand-written gradients).
+PLAIN_NETWORK_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
+
+
+def jit_plain(fn, **kwargs):
+    """``jax.jit(fn)`` for a float32 program that runs the plain network (XLA's own convolutions)."""
+    import jax
+
+    return jax.jit(fn, compiler_options=PLAIN_NETWORK_COMPILER_OPTIONS, **kwargs)
+
+
 @contextlib.contextmanager
 def float64_network():
     """fsjax's network computing in float64 (x64 on, the compute dtype patched): the reference

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from conftest import TEST_XLA_FLAGS, require_module
+from conftest import ONE_PIECE_CODEGEN_FLAG, TEST_XLA_FLAGS, require_module
 from fsjax import pointcloud
 from fsjax.cli import main
 
@@ -31,9 +31,10 @@ def test_demo_quick_writes_every_output(tmp_path, assets_dir):
     # session's loop emitters (the same functions, compiled in less CPU time: RESULTS `tests`);
     # the demo finds the ImageNet file in $FSJAX_ASSETS
     out = tmp_path / "demo"
-    env = dict(os.environ, FSJAX_ASSETS=str(assets_dir))
+    env = dict(os.environ, FSJAX_ASSETS=str(assets_dir),
+               XLA_FLAGS=os.environ["XLA_FLAGS"].replace(ONE_PIECE_CODEGEN_FLAG, ""))
     env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)
-    assert TEST_XLA_FLAGS in env["XLA_FLAGS"]
+    assert TEST_XLA_FLAGS in env["XLA_FLAGS"] and "split_count" not in env["XLA_FLAGS"]
     done = subprocess.run([sys.executable, "-m", "fsjax.cli", "demo", "--quick", "--out", str(out)],
                           env=env, cwd=REPO, capture_output=True, text=True, timeout=1800)
     assert done.returncode == 0, done.stderr[-4000:]

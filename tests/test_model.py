@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from helpers import float64_network
+from helpers import float64_network, jit_plain
 from fsjax import model, ops
 from fsjax.config import ModelConfig, from_dict, to_dict
 from fsjax.errors import FsjaxError
@@ -116,7 +116,8 @@ def test_fast_kernels_and_relu6_rewrite_do_not_change_the_function():
     aux = jax.random.uniform(jax.random.PRNGKey(3), (1, 16, 16, 3), minval=-1, maxval=1)
 
     def apply(config, kernels="fast"):  # jitted: one compile per variant, not per operation
-        return jax.jit(model.FreespaceNet(config, kernels).apply)(variables, image, aux)
+        jit = jit_plain if kernels == "xla" else jax.jit
+        return jit(model.FreespaceNet(config, kernels).apply)(variables, image, aux)
 
     reference = apply(base, kernels="xla")
     for config in (base, ModelConfig(size=32, relu6_as_relu=True)):
@@ -268,7 +269,7 @@ def _loss_and_grads(config, kernels, variables, image, aux, target):
 def _loss_and_values(config, kernels, variables, image, aux, target):
     """Jitted (loss, logits) of :func:`_loss_and_logits`: the forward pass alone."""
     loss = lambda params: _loss_and_logits(config, kernels, params, variables, image, aux, target)  # noqa: E731
-    return jax.jit(loss)(variables["params"])
+    return (jax.jit if kernels else jit_plain)(loss)(variables["params"])
 
 
 def test_fast_forms_equal_plain_network_values_and_gradients(monkeypatch):
