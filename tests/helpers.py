@@ -88,7 +88,8 @@ def load_experiment(name: str):
 # session compiles (tests/conftest.py): 1.6 s per 64x64 frame, 99 % of the plain network's time.
 # Its float32 programs compile at backend level 1 instead (RESULTS `tests`); float64 ones stay
 # at level 0, where the plain and the fast network's gradients agree to 1.6e-13 (at level 1,
-# 3.9e-8: no longer a reference for the fast forms' hand-written gradients).
+# 3.9e-8: the last biases' nearly cancelling sums over every pixel, summed in another order,
+# move past the fast-forms test's 1e-8 bound).
 PLAIN_NETWORK_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
 
 
