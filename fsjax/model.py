@@ -19,6 +19,7 @@ Parameter names are stable (``backbone/block_3/depthwise/conv/kernel`` ...) beca
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 from typing import Any, Callable, NamedTuple, Sequence
@@ -443,16 +444,24 @@ RUN_ONCE_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0,
                              "xla_llvm_disable_expensive_passes": True}
 
 
-def init_variables(config: ModelConfig, key: jax.Array, batch: int = 1):
-    """Randomly initialised ``{'params', 'batch_stats'}`` for ``FreespaceNet(config)``."""
+def init_variables(config: ModelConfig, key: jax.Array):
+    """Randomly initialised ``{'params', 'batch_stats'}`` for ``FreespaceNet(config)``.
+
+    No variable's shape or value depends on the input size, so the initialisation runs on the
+    smallest input (:data:`INIT_SIZE`, batch 1): one compiled program serves every size.
+    """
+    sized = dataclasses.replace(config, size=INIT_SIZE)
     if isinstance(key, jax.core.Tracer):  # inside a traced function: part of its program
-        return _init_fn(config, batch)(key)
-    return _jitted_init(config, batch)(key)
+        return _init_fn(sized)(key)
+    return _jitted_init(sized)(key)
+
+
+INIT_SIZE = 32  # the smallest size a ModelConfig accepts
 
 
 @functools.lru_cache(maxsize=16)
-def _init_fn(config: ModelConfig, batch: int) -> Callable:
-    image, aux = input_shapes(config, batch)
+def _init_fn(config: ModelConfig) -> Callable:
+    image, aux = input_shapes(config, 1)
     model = FreespaceNet(config)
 
     def init(key):
@@ -463,8 +472,8 @@ def _init_fn(config: ModelConfig, batch: int) -> Callable:
 
 
 @functools.lru_cache(maxsize=16)
-def _jitted_init(config: ModelConfig, batch: int) -> Callable:
-    return jax.jit(_init_fn(config, batch), compiler_options=RUN_ONCE_COMPILER_OPTIONS)
+def _jitted_init(config: ModelConfig) -> Callable:
+    return jax.jit(_init_fn(config), compiler_options=RUN_ONCE_COMPILER_OPTIONS)
 
 
 def abstract_variables(config: ModelConfig):
@@ -476,7 +485,8 @@ def abstract_variables(config: ModelConfig):
 @functools.lru_cache(maxsize=16)
 def _abstract_variables(config: ModelConfig, x64: bool):
     # the jitted initialisation's own trace, which a later init_variables(config) then reuses
-    return _jitted_init(config, 1).eval_shape(jax.ShapeDtypeStruct((2,), jnp.uint32))
+    return _jitted_init(dataclasses.replace(config, size=INIT_SIZE)).eval_shape(
+        jax.ShapeDtypeStruct((2,), jnp.uint32))
 
 
 def count_params(params) -> int:

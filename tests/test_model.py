@@ -1,12 +1,14 @@
 """FreespaceNet: shapes at the paper's sizes, size and FLOPs, gradients, ablation switches."""
 
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from helpers import float64_network, jit_plain
+from helpers import SMALL, float64_network, jit_plain
 from fsjax import model, ops
 from fsjax.config import ModelConfig, from_dict, to_dict
 from fsjax.errors import FsjaxError
@@ -89,7 +91,7 @@ def test_pretrained_weights_refuse_a_smaller_network(tmp_path, capsys):
 
 def test_gradients_reach_every_parameter():
     config = ModelConfig(size=64)
-    variables = model.init_variables(config, jax.random.PRNGKey(0), batch=2)
+    variables = model.init_variables(config, jax.random.PRNGKey(0))
     key_image, key_mask = jax.random.split(jax.random.PRNGKey(1))
     image = jax.random.uniform(key_image, (2, 64, 64, 3), minval=-1, maxval=1)
     aux = jax.random.uniform(key_mask, (2, 32, 32, 3), minval=-1, maxval=1)
@@ -107,6 +109,25 @@ def test_gradients_reach_every_parameter():
     dead = [jax.tree_util.keystr(path) for path, g in flat if not np.any(np.asarray(g) != 0)]
     assert not dead, f"no gradient reaches: {dead}"
     assert all(np.all(np.isfinite(np.asarray(g))) for _, g in flat)
+
+
+def test_initialisation_is_flaxs_at_the_configs_own_size():
+    # init_variables initialises at the smallest size, for any config size: its values must be
+    # Flax's own initialisation on an input of the config's size, bit for bit
+    config = dataclasses.replace(SMALL, size=64)
+    image, aux = model.input_shapes(config, 2)
+    own = jax.jit(lambda key: model.FreespaceNet(config).init(
+        key, jnp.zeros(image.shape), None if aux is None else jnp.zeros(aux.shape)))(jax.random.PRNGKey(7))
+    ours = model.init_variables(config, jax.random.PRNGKey(7))
+    assert jax.tree_util.tree_structure(ours) == jax.tree_util.tree_structure(own)
+    for path, got in jax.tree_util.tree_leaves_with_path(ours):
+        np.testing.assert_array_equal(got, _leaf(own, path), err_msg=jax.tree_util.keystr(path))
+
+
+def _leaf(tree, path):
+    for entry in path:
+        tree = tree[entry.key]
+    return tree
 
 
 def test_fast_kernels_and_relu6_rewrite_do_not_change_the_function():
