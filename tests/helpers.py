@@ -60,6 +60,30 @@ def random_variables(config: ModelConfig, seed: int = 0, noise: float = 0.05,
     return {"params": params, "batch_stats": stats}
 
 
+def drawn_variables(config: ModelConfig, seed: int = 0) -> dict:
+    """Variables of ``config``'s shapes drawn with NumPy, as numpy float32, with no
+    initialisation program to compile (4-5 s for the full network): kernels N(0, 2/fan-in),
+    batch-norm scales 1 +- 0.05, biases +- 0.05, running means +- 0.2 and variances |1 +- 0.2|.
+    For tests that compare two implementations of one function at arbitrary weights."""
+    import jax
+
+    from fsjax import model
+
+    rng = np.random.default_rng(seed)
+
+    def draw(path, leaf):
+        name, shape = path[-1].key, leaf.shape
+        if name == "kernel":
+            value = rng.standard_normal(shape) * np.sqrt(2.0 / np.prod(shape[:-1]))  # He
+        elif name in ("scale", "var"):
+            value = np.abs(1.0 + (0.05 if name == "scale" else 0.2) * rng.standard_normal(shape))
+        else:  # bias, mean
+            value = (0.05 if name == "bias" else 0.2) * rng.standard_normal(shape)
+        return value.astype(np.float32)
+
+    return jax.tree_util.tree_map_with_path(draw, model.abstract_variables(config))
+
+
 def jitted_apply(net, **bound):
     """``net.apply`` jitted, with keyword arguments ``bound`` (``train``, ``mutable`` ...) fixed:
     one compiled program, where Flax run eagerly compiles one per operation."""

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import require_module
-from helpers import float64_network
+from helpers import drawn_variables, float64_network
 from fsjax import bench, cli, model
 from fsjax.config import ModelConfig
 
@@ -122,13 +122,7 @@ def test_torch_transcription_computes_the_same_function(torch_peer, aux, pyramid
     import torch
 
     config = ModelConfig(size=32, aux=aux, pyramid=pyramid)
-    variables = model.init_variables(config, jax.random.PRNGKey(0))
-    rng = np.random.default_rng(1)  # move every weight and statistic off its initial value
-    variables = {"params": jax.tree_util.tree_map(
-                     lambda x: x + 0.05 * rng.standard_normal(x.shape).astype(np.float32), variables["params"]),
-                 "batch_stats": jax.tree_util.tree_map(
-                     lambda x: np.abs(x + 0.2 * rng.standard_normal(x.shape)).astype(np.float32),
-                     variables["batch_stats"])}
+    variables = drawn_variables(config, seed=1)  # every weight and statistic its own value
     image, aux_input = bench.random_inputs(config, 2)
     expected = np.asarray(jax.jit(model.FreespaceNet(config).apply)(variables, image, aux_input))
     net = torch_peer.from_fsjax(config, variables)
@@ -141,7 +135,7 @@ def test_torch_transcription_computes_the_same_function(torch_peer, aux, pyramid
 
 @pytest.mark.parametrize("aux,pyramid", CONFIGS)
 def test_torch_train_step_equals_fsjax_train_step(torch_peer, aux, pyramid):
-    """The peer behind the README's training ratio: same init, same batch -> the same loss as
+    """The peer behind the README's training ratio: same weights, same batch -> the same loss as
     fsjax's jitted train step (batch norm in train mode, the bce loss), and the same gradient.
 
     The gradient is compared in float64 (both frameworks; on fsjax's side the fast forms that
@@ -158,7 +152,7 @@ def test_torch_train_step_equals_fsjax_train_step(torch_peer, aux, pyramid):
 
     config = ModelConfig(size=32, aux=aux, pyramid=pyramid)
     train_config = TrainConfig(batch_size=2, augment=False, learning_rate=6e-4)
-    variables = jax.tree_util.tree_map(np.asarray, model.init_variables(config, jax.random.PRNGKey(3)))
+    variables = drawn_variables(config, seed=3)
     rng = np.random.default_rng(4)
     images = rng.integers(0, 256, (2, 32, 32, 3)).astype(np.uint8)
     labels = (rng.random((2, 32, 32)) < 0.5).astype(np.uint8)
