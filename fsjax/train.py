@@ -163,13 +163,26 @@ def create_train_state(model_config: ModelConfig, train_config: TrainConfig,
     model = FreespaceNet(model_config)
     if variables is None:
         variables = init_variables(model_config, jax.random.PRNGKey(train_config.seed))
-    tx = optimizer(poly_schedule(train_config))
-    ema = None
-    if train_config.ema:  # copies: the step donates the state, no buffer may appear twice
-        ema = jax.tree_util.tree_map(jnp.array, {"params": variables["params"],
-                                                 "batch_stats": variables["batch_stats"]})
-    return TrainState.create(apply_fn=model.apply, params=variables["params"],
-                             batch_stats=variables["batch_stats"], tx=tx, ema=ema)
+    variables = {"params": variables["params"], "batch_stats": variables["batch_stats"]}
+    opt_state, ema = _fresh_optimizer_state(bool(train_config.ema))(variables)
+    return TrainState(step=0, apply_fn=model.apply, params=variables["params"],
+                      batch_stats=variables["batch_stats"], tx=optimizer(poly_schedule(train_config)),
+                      opt_state=opt_state, ema=ema)
+
+
+@functools.lru_cache(maxsize=2)
+def _fresh_optimizer_state(ema: bool) -> Callable:
+    """Jitted ``variables -> (Adam's initial state, a copy of variables or None)``: one program
+    where Flax's ``TrainState.create`` runs one eager ``zeros_like`` per leaf (each compiled
+    on its own). Adam's state has the same structure for every schedule. The EMA is a copy:
+    the step donates the state, so no buffer may appear twice."""
+    tx = optimizer(lambda count: 0.0)
+
+    def fresh(variables):
+        copy = jax.tree_util.tree_map(jnp.copy, variables) if ema else None
+        return tx.init(variables["params"]), copy
+
+    return jax.jit(fresh)
 
 
 BN_INIT_BATCHES = 4  # batches whose statistics bn_init="data" pools
@@ -183,11 +196,10 @@ def batch_norm_moments(model_config: ModelConfig, variables: dict, images,
     (the backbone in eval mode with ``freeze_backbone``, as such a run trains it)."""
     moments = _moments_fn(model_config, train, freeze_backbone)
     totals = None
-    for batch in images:
-        found = moments(variables, batch)
-        totals = found if totals is None else jax.tree_util.tree_map(jnp.add, totals, found)
-    return {path: tuple(np.asarray(total, np.float64) / len(images) for total in pair)
-            for path, pair in totals.items()}
+    for batch in images:  # summed on the host, in float64
+        found = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), moments(variables, batch))
+        totals = found if totals is None else jax.tree_util.tree_map(np.add, totals, found)
+    return {path: tuple(total / len(images) for total in pair) for path, pair in totals.items()}
 
 
 @functools.lru_cache(maxsize=8)
@@ -286,7 +298,7 @@ def _with_precise_batch_stats(model_config, train_config, state, batches) -> Tra
     images = _first_batches(batches, train_config.precise_bn)
     variables = jax.device_get(eval_variables(state))
     precise = precise_batch_stats(model_config, variables, images, train_config.freeze_backbone)
-    stats = jax.tree_util.tree_map(jnp.asarray, precise["batch_stats"])
+    stats = jax.device_put(precise["batch_stats"])
     if state.ema is not None:
         return state.replace(ema=dict(state.ema, batch_stats=stats))
     return state.replace(batch_stats=stats)
@@ -688,7 +700,7 @@ def _variables_from(folder: str | Path, model_config: ModelConfig) -> dict:
     if differs:
         listed = ", ".join(f"{k}: checkpoint {a!r}, requested {b!r}" for k, (a, b) in differs.items())
         raise FsjaxError(f"{folder}: init checkpoint has another model ({listed})")
-    return jax.tree_util.tree_map(jnp.asarray, variables)
+    return jax.device_put(variables)
 
 
 def _warn(message: str) -> None:
