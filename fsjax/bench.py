@@ -22,7 +22,6 @@ import time
 from typing import Any, Callable, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from fsjax import model as model_lib, runtime as runtime_lib
@@ -136,11 +135,11 @@ def train_runner(config: ModelConfig, variables, batch: int) -> Callable[[], Any
 
     train_config = TrainConfig(batch_size=batch, augment=False)
     # the step donates its state: train on a copy so the caller's variables stay alive
-    state = train.create_train_state(config, train_config, jax.tree_util.tree_map(jnp.copy, variables))
+    state = train.create_train_state(config, train_config, jax.device_put(variables, may_alias=False))
     step = train.make_train_step(config, train_config)
     rng = np.random.default_rng(0)
-    images = jnp.asarray(rng.integers(0, 256, (batch, config.size, config.size, 3), np.uint8))
-    labels = jnp.asarray(rng.integers(0, 2, (batch, config.size, config.size), np.uint8))
+    images = jax.device_put(rng.integers(0, 256, (batch, config.size, config.size, 3), np.uint8))
+    labels = jax.device_put(rng.integers(0, 2, (batch, config.size, config.size), np.uint8))
     holder = {"state": state}
 
     def run():
@@ -164,7 +163,7 @@ def bench_border(config: ModelConfig, batch: int, repeats: int, method: str = "p
     camera = CameraConfig()
     size = config.size
     rows = np.arange(size)[:, None] > size // 2 + 8 * np.sin(np.arange(size) / 9.0)[None, :]
-    free = jnp.asarray(np.broadcast_to(rows, (batch, size, size)))
+    free = jax.device_put(np.broadcast_to(rows, (batch, size, size)))
 
     @jax.jit
     def border_and_project(free):
@@ -186,7 +185,7 @@ def bench_pipeline(config: ModelConfig, variables, batch: int, repeats: int) -> 
     camera = CameraConfig()
     run = pipeline.freeze(pipeline.make_pipeline(config, camera), variables)
     frames = np.random.default_rng(0).integers(0, 256, (batch, camera.height, camera.width, 3), np.uint8)
-    frames = jnp.asarray(frames)
+    frames = jax.device_put(frames)
     timing = time_fn(lambda: run(frames), repeats)
     return _row("pipeline", config, batch, timing, frame_hw=[camera.height, camera.width])
 
@@ -391,8 +390,8 @@ def bench_pipelines(config: ModelConfig, variables, dtypes: Sequence[str], runti
     from fsjax import pipeline
 
     camera = CameraConfig()
-    frames = jnp.asarray(np.random.default_rng(0).integers(0, 256, (1, camera.height, camera.width, 3),
-                                                           np.uint8))
+    frames = jax.device_put(np.random.default_rng(0).integers(0, 256, (1, camera.height, camera.width, 3),
+                                                             np.uint8))
     predictors = {("jax", d): runtime_lib.jax_predictor(config, d) for d in dtypes}
     paths, skipped = runtime_models(config, variables, runtimes, folder, progress=progress)
     for pair, path in paths.items():

@@ -260,4 +260,4 @@ def load_variables(checkpoint: Path) -> tuple[ModelConfig, Any]:
     from fsjax import checkpoint as checkpoint_lib
 
     config, variables, _ = checkpoint_lib.load_for_inference(Path(checkpoint))
-    return config, jax.tree_util.tree_map(jnp.asarray, variables)
+    return config, jax.device_put(variables)

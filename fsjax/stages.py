@@ -119,7 +119,7 @@ def _variables_at(variables, path: tuple[str, ...]) -> dict:
 def chain(config: ModelConfig, variables, image, aux=None, kernels: Any = None):
     """``[(stage, jitted fn, its input arrays)]`` and the final logits: every stage jitted
     alone with its weights frozen in, run in order on the previous stages' real outputs."""
-    state = {"image": jnp.asarray(image), **({"aux": jnp.asarray(aux)} if config.aux else {})}
+    state = jax.device_put({"image": image, **({"aux": aux} if config.aux else {})})
     runs = []
     for stage in stages(config, kernels):
         fn = jax.jit(functools.partial(stage.run, _variables_at(variables, stage.path)))

@@ -53,7 +53,7 @@ def random_variables(config: ModelConfig, seed: int = 0, noise: float = 0.05,
     initial = model.init_variables(config, jax.random.PRNGKey(seed))
     rng = np.random.default_rng(seed)
     params = jax.tree_util.tree_map(
-        lambda x: np.asarray(x + noise * rng.standard_normal(x.shape), np.float32), initial["params"])
+        lambda x: np.asarray(x) + (noise * rng.standard_normal(x.shape)).astype(np.float32), initial["params"])
     stats = jax.tree_util.tree_map(
         lambda x: np.abs(np.asarray(x) + stats_noise * rng.standard_normal(x.shape)).astype(np.float32)
         if stats_noise else np.asarray(x, np.float32), initial["batch_stats"])

@@ -156,7 +156,7 @@ def test_torch_train_step_equals_fsjax_train_step(torch_peer, aux, pyramid):
     rng = np.random.default_rng(4)
     images = rng.integers(0, 256, (2, 32, 32, 3)).astype(np.uint8)
     labels = (rng.random((2, 32, 32)) < 0.5).astype(np.uint8)
-    state = train.create_train_state(config, train_config, jax.tree_util.tree_map(jnp.asarray, variables))
+    state = train.create_train_state(config, train_config, jax.device_put(variables))
     _, metrics = train.make_train_step(config, train_config)(state, images, labels)
     image, aux_input = jax.jit(train.model_inputs, static_argnums=1)(images.astype(np.float32), config)
 

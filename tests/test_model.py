@@ -338,7 +338,7 @@ def test_fast_forms_equal_plain_network_values_and_gradients(monkeypatch):
     assert float(fast_loss) == pytest.approx(float(plain_loss), rel=1e-5)
 
     with float64_network():
-        as64 = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), tree)
+        as64 = lambda tree: jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), tree)
         args64 = (as64(variables), as64(image), as64(aux), target)
         _, fast_grads = run_counted(_loss_and_grads, config, True, *args64)
         _, plain_grads = _loss_and_grads(config, False, *args64)

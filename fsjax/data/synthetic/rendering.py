@@ -171,5 +171,5 @@ def render_batch(seeds: Sequence, width: int = 480, height: int = 360, motion_bl
     # frame size, whatever the number of frames
     one = lambda tree, i: jax.tree.map(lambda a: a[i:i + 1], tree)  # noqa: E731
     parts = [render(one(scenes, i), one(cams, i), **options) for i in range(len(configs))]
-    frames = jax.tree.map(lambda *xs: jnp.asarray(np.concatenate(xs)), *parts)
+    frames = jax.device_put(jax.tree.map(lambda *xs: np.concatenate(xs), *parts))
     return frames, configs, scenes
