@@ -450,13 +450,16 @@ def init_variables(config: ModelConfig, key: jax.Array):
     No variable's shape or value depends on the input size, so the initialisation runs on the
     smallest input (:data:`INIT_SIZE`, batch 1): one compiled program serves every size.
     """
-    sized = dataclasses.replace(config, size=INIT_SIZE)
     if isinstance(key, jax.core.Tracer):  # inside a traced function: part of its program
-        return _init_fn(sized)(key)
-    return _jitted_init(sized)(key)
+        return _init_fn(_at_init_size(config))(key)
+    return _jitted_init(_at_init_size(config))(key)
 
 
 INIT_SIZE = 32  # the smallest size a ModelConfig accepts
+
+
+def _at_init_size(config: ModelConfig) -> ModelConfig:
+    return dataclasses.replace(config, size=INIT_SIZE)
 
 
 @functools.lru_cache(maxsize=16)
@@ -485,8 +488,7 @@ def abstract_variables(config: ModelConfig):
 @functools.lru_cache(maxsize=16)
 def _abstract_variables(config: ModelConfig, x64: bool):
     # the jitted initialisation's own trace, which a later init_variables(config) then reuses
-    return _jitted_init(dataclasses.replace(config, size=INIT_SIZE)).eval_shape(
-        jax.ShapeDtypeStruct((2,), jnp.uint32))
+    return _jitted_init(_at_init_size(config)).eval_shape(jax.ShapeDtypeStruct((2,), jnp.uint32))
 
 
 def count_params(params) -> int:

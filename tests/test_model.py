@@ -120,14 +120,8 @@ def test_initialisation_is_flaxs_at_the_configs_own_size():
         key, jnp.zeros(image.shape), None if aux is None else jnp.zeros(aux.shape)))(jax.random.PRNGKey(7))
     ours = model.init_variables(config, jax.random.PRNGKey(7))
     assert jax.tree_util.tree_structure(ours) == jax.tree_util.tree_structure(own)
-    for path, got in jax.tree_util.tree_leaves_with_path(ours):
-        np.testing.assert_array_equal(got, _leaf(own, path), err_msg=jax.tree_util.keystr(path))
-
-
-def _leaf(tree, path):
-    for entry in path:
-        tree = tree[entry.key]
-    return tree
+    for (path, got), want in zip(jax.tree_util.tree_leaves_with_path(ours), jax.tree_util.tree_leaves(own)):
+        np.testing.assert_array_equal(got, want, err_msg=jax.tree_util.keystr(path))
 
 
 def test_fast_kernels_and_relu6_rewrite_do_not_change_the_function():
