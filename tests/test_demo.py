@@ -23,16 +23,17 @@ REPO = Path(__file__).resolve().parents[1]
 # its point clouds are empty (checked below).
 MIOU_FLOOR = 0.77
 IOU_FREE_FLOOR = 0.80
+DEMO_LEVEL_FLAG = "--xla_backend_optimization_level=2"
 
 
 def test_demo_quick_writes_every_output(tmp_path, assets_dir):
     # run as a user runs it: in a process of its own, with XLA's optimisation passes on (the
-    # test session turns them off; its 36 training steps run 4x slower without them) and the
-    # session's loop emitters (the same functions, compiled in less CPU time: RESULTS `tests`);
-    # the demo finds the ImageNet file in $FSJAX_ASSETS
+    # test session turns them off; its 36 training steps run 4x slower without them), the
+    # session's loop emitters and LLVM at level 2 instead of 3 (the same scores to the last
+    # digit, in 15 % less CPU: RESULTS `tests`); the demo finds the ImageNet file in $FSJAX_ASSETS
     out = tmp_path / "demo"
-    env = dict(os.environ, FSJAX_ASSETS=str(assets_dir),
-               XLA_FLAGS=os.environ["XLA_FLAGS"].replace(ONE_PIECE_CODEGEN_FLAG, ""))
+    flags = os.environ["XLA_FLAGS"].replace(ONE_PIECE_CODEGEN_FLAG, "")
+    env = dict(os.environ, FSJAX_ASSETS=str(assets_dir), XLA_FLAGS=f"{flags} {DEMO_LEVEL_FLAG}")
     env.pop("JAX_DISABLE_MOST_OPTIMIZATIONS", None)
     assert TEST_XLA_FLAGS in env["XLA_FLAGS"] and "split_count" not in env["XLA_FLAGS"]
     done = subprocess.run([sys.executable, "-m", "fsjax.cli", "demo", "--quick", "--out", str(out)],

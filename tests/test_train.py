@@ -58,7 +58,8 @@ def test_a_few_steps_lower_the_loss(tmp_path):
                          augment=False, checkpoint_every=1000)
     state = train.create_train_state(SMALL, config)
     step = train.make_train_step(SMALL, config)
-    batches = random_batches(images, labels, 4, 0, prefetch=0)
+    # float32 frames, as the session's tiny run trains on: the same compiled step serves both
+    batches = random_batches(images.astype(np.float32), labels, 4, 0, prefetch=0)
     losses = []
     for _ in range(15):
         state, metrics = step(state, *next(batches))
