@@ -4,18 +4,19 @@ ends with exit status 2 and one message (or, for kill -9, a clean ``--resume``).
 The real trainings run ``fsjax train`` (the small size-32 network of tests/helpers.py, batch 2,
 4 steps, a checkpoint every step), several at once, sharing the test run's persistent JAX
 compilation cache so that only the first one compiles; those that are killed, or run beside
-the others, in subprocesses, the NaN run and the last resume in the test's own process:
+the others, in subprocesses, the NaN run, the last resume and the reference in the test's own
+process (one trace of the train step between them):
 
-* an uninterrupted reference run (the others start once it has saved its first step, and
-  its compiled programs with it);
-* a run killed with SIGKILL from outside once step 1 is saved (during training), resumed
-  with ``FSJAX_TEST_KILL_IN_SAVE=3`` so that it kills itself while checkpoint 3 is being
-  written (every item written, the step not yet committed), then resumed to the end: its
-  final parameters, batch statistics and optimizer state must equal the reference's;
+* a run killed with SIGKILL from outside once step 1 is saved (during training; the others
+  start after it, its compiled programs in the cache), resumed with
+  ``FSJAX_TEST_KILL_IN_SAVE=3`` so that it kills itself while checkpoint 3 is being written
+  (every item written, the step not yet committed), then resumed to the end: its final
+  parameters, batch statistics and optimizer state must equal the reference's;
 * a run whose loss becomes NaN (``--lr 1e30``);
 * where the test runs as root and ``unshare`` works: runs on tiny tmpfs mounts in a private
   mount namespace, a full one (fails before training) and one that fills up after the first
-  checkpoint.
+  checkpoint;
+* an uninterrupted reference run, last.
 """
 
 import contextlib
@@ -109,13 +110,10 @@ def steps(out: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
 
 
-def wait_for(path: Path, process: subprocess.Popen, timeout=TIMEOUT_S, must_run=True):
-    """Until ``path`` exists; the process ending first fails (or, without ``must_run``, ends
-    the wait: its own test reports it)."""
+def wait_for(path: Path, process: subprocess.Popen, timeout=TIMEOUT_S):
+    """Until ``path`` exists; the process ending first fails."""
     start = time.monotonic()
     while not path.exists():
-        if process.poll() is not None and not must_run:
-            return
         assert process.poll() is None, f"the run ended (rc {process.returncode}) before {path}"
         assert time.monotonic() - start < timeout, f"no {path} after {timeout} s"
         time.sleep(0.02)
@@ -162,12 +160,10 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("faults")
     data = write_dataset(root / "data")
     result = {"root": root, "data": data}
-    reference = Run(train_command(data, root / "reference"), root / "reference.log")
-    # the others start once the reference has saved a step: its train step is then in the
-    # persistent compilation cache, so they load it instead of all compiling it at once
-    wait_for(root / "reference" / checkpoint.LAST / "1", reference.process, must_run=False)
 
-    # 1. SIGKILL from outside, during training, once checkpoint 1 exists.
+    # 1. SIGKILL from outside, during training, once checkpoint 1 exists. The others start
+    # after that: its train step is then in the persistent compilation cache, so they load it
+    # instead of all compiling it at once.
     out = root / "killed"
     first = Run(train_command(data, out), root / "killed-1.log")
     wait_for(out / checkpoint.LAST / "1", first.process)
@@ -191,10 +187,12 @@ def runs(tmp_path_factory):
 
     # 3. resumed to the end (in this process, as the NaN run: the same compiled step)
     result["resumed_rc"] = train_here(train_args(data, out, "--resume"), root / "killed-3.log")
-    result["reference_rc"] = reference.wait()
     result["full_disk_rc"] = full_disk.wait() if full_disk else None
-    result["logs"] = {run.log.name: run.output for run in (reference, first, second)}
-    result["logs"].update({name: (root / name).read_text() for name in ("nan.log", "killed-3.log")})
+    # 4. the uninterrupted reference (in this process too)
+    result["reference_rc"] = train_here(train_args(data, root / "reference"), root / "reference.log")
+    result["logs"] = {run.log.name: run.output for run in (first, second)}
+    result["logs"].update({name: (root / name).read_text()
+                           for name in ("nan.log", "killed-3.log", "reference.log")})
     return result
 
 
