@@ -30,7 +30,7 @@ def test_demo_quick_writes_every_output(tmp_path, assets_dir):
     # run as a user runs it: in a process of its own, with XLA's optimisation passes on (the
     # test session turns them off; its 36 training steps run 4x slower without them), the
     # session's loop emitters and LLVM at level 2 instead of 3 (the same scores to the last
-    # digit, in 15 % less CPU: RESULTS `tests`); the demo finds the ImageNet file in $FSJAX_ASSETS
+    # digit, in 16 % less CPU: RESULTS `tests`); the demo finds the ImageNet file in $FSJAX_ASSETS
     out = tmp_path / "demo"
     flags = os.environ["XLA_FLAGS"].replace(ONE_PIECE_CODEGEN_FLAG, "")
     env = dict(os.environ, FSJAX_ASSETS=str(assets_dir), XLA_FLAGS=f"{flags} {DEMO_LEVEL_FLAG}")
