@@ -27,11 +27,11 @@ def _model_config_from_args(args, size: int, recipe: str | None = None):
     """The ModelConfig of the model flags; ``recipe`` (train) sets the decoder flags not given."""
     from fsjax import recipes
     from fsjax.config import ModelConfig
-    return ModelConfig(size=size, aux=not args.no_aux, pyramid=not args.no_pyramid,
-                       dtype=args.dtype, relu6_as_relu=args.relu6_as_relu, width=args.width,
-                       blocks_per_stage=args.blocks_per_stage,
-                       **recipes.model_fields(recipe, decoder=args.decoder,
-                                              feature_upsample=args.feature_upsample))
+    fields = recipes.model_fields(recipe, decoder=args.decoder, feature_upsample=args.feature_upsample)
+    return ModelConfig(size=size, aux=not args.no_aux and fields.get("decoder") != "deeplab",
+                       pyramid=not args.no_pyramid, dtype=args.dtype,
+                       relu6_as_relu=args.relu6_as_relu, width=args.width,
+                       blocks_per_stage=args.blocks_per_stage, **fields)
 
 
 def _train_model_config(args):
@@ -258,7 +258,9 @@ def _add_model_flags(parser: argparse.ArgumentParser, multiple_sizes: bool = Fal
                              "(default 0: all, the paper's network)")
     parser.add_argument("--decoder", choices=DECODERS,
                         help="the 3x3 decoder conv: paper (dense) or separable (3x3 depthwise + "
-                             "1x1, about 1/9 of its multiply-adds) (default: train, the "
+                             "1x1, about 1/9 of its multiply-adds); or deeplab, the whole "
+                             "DeepLabV3+ MobileNetV2 network (no aux input; --pretrained with an "
+                             "ADE20K DeepLab file loads all of it) (default: train, the "
                              "recipe's (robust: separable, paper: paper); else paper)")
     parser.add_argument("--feature-upsample", choices=FEATURE_UPSAMPLES,
                         help="features to stride 4: transposed (the paper's learned 8x8/4 "

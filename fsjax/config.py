@@ -18,7 +18,7 @@ from fsjax.errors import FsjaxError
 T = TypeVar("T")
 
 DTYPES = ("float32", "bfloat16")
-DECODERS = ("paper", "separable")
+DECODERS = ("paper", "separable", "deeplab")
 FEATURE_UPSAMPLES = ("transposed", "bilinear")
 # Fields that older checkpoints store and that are no longer part of a config; read and dropped.
 # ModelConfig.fast_ops: the kernel choice is now the machine's (fsjax.model.select_kernels).
@@ -82,7 +82,11 @@ class ModelConfig:
         the output stride with 5 backbone blocks and 1 head block: a small, fast-to-compile
         network for tests of the training machinery.
       decoder: the 3x3 decoder convolution at stride 4: "paper" (dense, 256 channels) or
-        "separable" (3x3 depthwise + 1x1 256; about 1/9 of its multiply-adds).
+        "separable" (3x3 depthwise + 1x1 256; about 1/9 of its multiply-adds); or "deeplab",
+        the whole network of DeepLabV3+ MobileNetV2 (the ADE20K scene parser's, so all of its
+        weights load: 17 blocks at output stride 16, a 1x1 + image-pooling pyramid, a 48-channel
+        projection of the stride-4 features, two depthwise-separable 3x3 convolutions, bilinear
+        upsampling); it has no aux input and ignores ``pyramid`` and ``feature_upsample``.
       feature_upsample: how the pyramid's features reach stride 4: "transposed" (the paper's
         learned 8x8/4 transposed convolution, 256 -> 256) or "bilinear" (fixed bilinear
         upsampling of each channel, no parameters).
@@ -108,6 +112,9 @@ class ModelConfig:
         if not 0 < self.width <= 4:
             raise FsjaxError(f"model config: field 'width' must be in (0, 4], got {self.width}")
         check_integer(self.blocks_per_stage, "model config: field 'blocks_per_stage' (0: all)", 0)
+        if self.decoder == "deeplab" and self.aux:
+            raise FsjaxError("model config: decoder 'deeplab' has no aux input; set field 'aux' "
+                             "to false")
         for field, choices in (("decoder", DECODERS), ("feature_upsample", FEATURE_UPSAMPLES)):
             if getattr(self, field) not in choices:
                 raise FsjaxError(f"model config: field '{field}' must be one of "

@@ -165,6 +165,7 @@ class DepthwiseConv(nn.Module):
     kernel_size: int = 3
     kernels: Kernels = FAST_KERNELS
     dtype: Any = jnp.float32
+    dilation: int = 1
 
     @nn.compact
     def __call__(self, x):
@@ -172,14 +173,15 @@ class DepthwiseConv(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(in_axis=(0, 1, 2), out_axis=3),
                             (self.kernel_size, self.kernel_size, 1, channels), jnp.float32)
         x = x.astype(self.dtype)
-        return self.kernels.depthwise_conv(x, kernel.astype(self.dtype), self.stride)
+        return self.kernels.depthwise_conv(x, kernel.astype(self.dtype), self.stride, self.dilation)
 
 
 class ConvBN(nn.Module):
     """Convolution (no bias) + batch norm + optional ReLU6: MobileNetV2's basic unit.
 
     ``depthwise=True`` makes it a depthwise convolution over the input channels (then
-    ``features`` must equal the input channel count).
+    ``features`` must equal the input channel count). ``clip=False`` makes the activation a
+    plain ReLU (DeepLab's head).
     """
 
     features: int
@@ -189,32 +191,56 @@ class ConvBN(nn.Module):
     activation: bool = True
     config: ModelConfig = ModelConfig()
     kernels: Kernels = FAST_KERNELS
+    dilation: int = 1
+    clip: bool = True
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         dtype = _dtype(self.config)
         if self.depthwise:
-            x = DepthwiseConv(self.stride, self.kernel_size, self.kernels, dtype, name="conv")(x)
+            x = DepthwiseConv(self.stride, self.kernel_size, self.kernels, dtype, self.dilation,
+                              name="conv")(x)
         else:
-            x = Conv(self.features, self.kernel_size, self.stride, use_bias=False, kernels=self.kernels,
-                     dtype=dtype, name="conv")(x)
+            x = Conv(self.features, self.kernel_size, self.stride, self.dilation, use_bias=False,
+                     kernels=self.kernels, dtype=dtype, name="conv")(x)
         # Normalisation in float32 at least, whatever the compute dtype (mixed precision;
         # float64 in gradient checks); the activation goes on in the compute dtype.
         x = nn.BatchNorm(use_running_average=not train, momentum=BN_MOMENTUM, epsilon=BN_EPSILON,
                          dtype=jnp.promote_types(jnp.float32, dtype), name="bn")(x)
-        x = ops.relu6(x, self.config.relu6_as_relu) if self.activation else x
+        if self.activation:
+            x = ops.relu6(x, self.config.relu6_as_relu) if self.clip else nn.relu(x)
         return x.astype(dtype)
+
+
+def atrous_settings(settings: list[tuple[int, int, int]], output_stride: int = 0
+                    ) -> list[tuple[int, int, int, int]]:
+    """(expansion, filters, stride, dilation) of each block after a stride-2 stem, with
+    TF-slim's atrous rule at ``output_stride`` (0: none, every dilation 1): once the features
+    reach that stride, each later stride becomes 1 and multiplies the following blocks'
+    dilation instead."""
+    result, current, rate = [], 2, 1
+    for expansion, filters, stride in settings:
+        if output_stride and current == output_stride:
+            stride, dilation, rate = 1, rate, rate * stride
+        else:
+            dilation, current = 1, current * stride
+        result.append((expansion, filters, stride, dilation))
+    return result
 
 
 class InvertedResidual(nn.Module):
     """MobileNetV2 bottleneck: 1x1 expand (absent when expansion is 1), 3x3 depthwise,
-    linear 1x1 project, and a residual add when stride is 1 and the widths match."""
+    linear 1x1 project, and a residual add when stride is 1 and the widths match.
+
+    ``tap=True`` returns ``(output, depthwise output)`` (DeepLab's stride-4 features)."""
 
     expansion: int
     features: int
     stride: int = 1
     config: ModelConfig = ModelConfig()
     kernels: Kernels = FAST_KERNELS
+    dilation: int = 1
+    tap: bool = False
 
     @nn.compact
     def __call__(self, x, train: bool = False):
@@ -223,11 +249,12 @@ class InvertedResidual(nn.Module):
         h = x
         if self.expansion != 1:
             h = unit(in_features * self.expansion, 1, name="expand")(h, train)
-        h = unit(h.shape[-1], 3, self.stride, depthwise=True, name="depthwise")(h, train)
-        h = unit(self.features, 1, activation=False, name="project")(h, train)
+        hidden = unit(h.shape[-1], 3, self.stride, depthwise=True, dilation=self.dilation,
+                      name="depthwise")(h, train)
+        h = unit(self.features, 1, activation=False, name="project")(hidden, train)
         if self.stride == 1 and in_features == self.features:
             h = h + x.astype(h.dtype)
-        return h
+        return (h, hidden) if self.tap else h
 
 
 class MobileNetV2Features(nn.Module):
@@ -235,21 +262,30 @@ class MobileNetV2Features(nn.Module):
     at most ``config.blocks_per_stage`` of each stage).
 
     ``(B, S, S, 3)`` in [-1, 1] -> ``(B, S/16, S/16, 96)`` for the default 13 blocks, width 1.
+
+    ``output_stride`` (0: none): TF-slim's atrous rule (DeepLab), once the features reach that
+    stride each later stride becomes 1 and dilates the following blocks instead.
+    ``tap_block`` (-1: none): also return that block's depthwise output, as ``(x, tapped)``.
     """
 
     num_blocks: int = FEATURE_BLOCKS
     config: ModelConfig = ModelConfig()
     kernels: Kernels = FAST_KERNELS
+    output_stride: int = 0
+    tap_block: int = -1
 
     @nn.compact
     def __call__(self, x, train: bool = False):
         cfg = self.config
         x = ConvBN(channels(32, cfg.width), 3, 2, config=cfg, kernels=self.kernels, name="stem")(x, train)
-        for i, (expansion, filters, stride) in enumerate(
-                block_settings(self.num_blocks, cfg.width, cfg.blocks_per_stage)):
-            x = InvertedResidual(expansion, filters, stride, self.config, self.kernels,
-                                 name=f"block_{i}")(x, train)
-        return x
+        tapped = None
+        for i, (expansion, filters, stride, dilation) in enumerate(atrous_settings(
+                block_settings(self.num_blocks, cfg.width, cfg.blocks_per_stage), self.output_stride)):
+            x = InvertedResidual(expansion, filters, stride, self.config, self.kernels, dilation,
+                                 tap=i == self.tap_block, name=f"block_{i}")(x, train)
+            if i == self.tap_block:
+                x, tapped = x
+        return x if self.tap_block < 0 else (x, tapped)
 
 
 class MobileNetV2Classifier(nn.Module):
@@ -347,6 +383,58 @@ def decoder_layers(config: ModelConfig, kernels: Kernels, dtype) -> list[tuple[s
     return [("decoder_conv", functools.partial(conv, features, 3), True)]
 
 
+# DeepLabV3+ MobileNetV2 (decoder "deeplab"): every MobileNetV2 block at output stride 16, and
+# the width of its projection of the stride-4 features.
+DEEPLAB_BLOCKS = 17
+DEEPLAB_OUTPUT_STRIDE = 16
+DEEPLAB_LOW_LEVEL_FEATURES = 48
+
+
+def deeplab_blocks(config: ModelConfig) -> tuple[list[tuple[int, int, int, int]], int]:
+    """Decoder "deeplab"'s backbone: (expansion, filters, stride, dilation) of each block, and
+    the block whose depthwise output is the head's stride-4 input (the last block at stride 4:
+    block 2, 144 channels, in the full network)."""
+    settings = atrous_settings(block_settings(DEEPLAB_BLOCKS, config.width, config.blocks_per_stage),
+                               DEEPLAB_OUTPUT_STRIDE)
+    stride, tap = 2, 0
+    for i, (_, _, block_stride, _) in enumerate(settings):
+        stride *= block_stride
+        if stride == 4:
+            tap = i
+    return settings, tap
+
+
+class DeepLabHead(nn.Module):
+    """DeepLabV3+'s head over MobileNetV2 features, as the ADE20K scene parser's graph computes
+    it (docs/DESIGN.md): ``aspp0`` (1x1 256) beside ``image_pooling`` (global mean, 1x1 256,
+    broadcast), concatenated, ``concat_projection`` (1x1 256); resized to stride 4 and
+    concatenated with ``feature_projection0`` (1x1 48 of the stride-4 features); two
+    depthwise-separable 3x3 convolutions at 256. Every conv has batch norm and ReLU.
+
+    ``(x (B,S/16,S/16,320), low (B,S/4,S/4,144)) -> (B,S/4,S/4,256)``.
+    """
+
+    config: ModelConfig = ModelConfig()
+    kernels: Kernels = FAST_KERNELS
+
+    @nn.compact
+    def __call__(self, x, low, train: bool = False):
+        cfg = self.config
+        features = channels(256, cfg.width)
+        unit = functools.partial(ConvBN, config=cfg, kernels=self.kernels, clip=False)
+        pooled = unit(features, 1, name="image_pooling")(jnp.mean(x, axis=(1, 2), keepdims=True), train)
+        pooled = ops.resize_asymmetric(pooled, x.shape[1], x.shape[2])
+        x = jnp.concatenate([pooled, unit(features, 1, name="aspp0")(x, train)], axis=-1)
+        x = unit(features, 1, name="concat_projection")(x, train)
+        x = ops.resize_asymmetric(x, low.shape[1], low.shape[2])
+        low = unit(channels(DEEPLAB_LOW_LEVEL_FEATURES, cfg.width), 1, name="feature_projection0")(low, train)
+        x = jnp.concatenate([x, low.astype(x.dtype)], axis=-1)
+        for i in range(2):
+            x = unit(x.shape[-1], 3, depthwise=True, name=f"decoder_conv{i}_depthwise")(x, train)
+            x = unit(features, 1, name=f"decoder_conv{i}_pointwise")(x, train)
+        return x
+
+
 class FreespaceNet(nn.Module):
     """The paper's network. ``image (B,S,S,3)`` and ``aux (B,S/2,S/2,3)``, both in [-1,1],
     -> logits ``(B,S,S,2)`` float32 (channel 1 = free space).
@@ -378,6 +466,15 @@ class FreespaceNet(nn.Module):
         wide = functools.partial(channels, width=cfg.width)
         conv = functools.partial(Conv, kernels=kernels, dtype=dtype)
         block = functools.partial(InvertedResidual, config=cfg, kernels=kernels)
+        if cfg.decoder == "deeplab":
+            x, low = MobileNetV2Features(DEEPLAB_BLOCKS, cfg, kernels, DEEPLAB_OUTPUT_STRIDE,
+                                         deeplab_blocks(cfg)[1], name="backbone")(
+                image, train and not freeze_backbone)
+            if freeze_backbone:
+                x, low = jax.lax.stop_gradient(x), jax.lax.stop_gradient(low)
+            x = DeepLabHead(cfg, kernels, name="head")(x, low, train)
+            x = conv(2, 1, name="classifier")(x)
+            return ops.resize_asymmetric(x, image.shape[1], image.shape[2]).astype(jnp.float32)
         x = MobileNetV2Features(FEATURE_BLOCKS, cfg, kernels, name="backbone")(
             image, train and not freeze_backbone)
         if freeze_backbone:

@@ -601,3 +601,46 @@ def upsample_bilinear(x: jax.Array, stride: int = 4) -> jax.Array:
     cols = jnp.asarray(upsampling_matrix(w, stride), x.dtype)
     y = jnp.einsum("oh,bhwc->bowc", rows, x)
     return jnp.einsum("pw,bowc->bopc", cols, y)
+
+
+# --------------------------------------------------------------------------- TensorFlow's resize
+
+def resize_asymmetric_reference(x: jax.Array, height: int, width: int) -> jax.Array:
+    """TensorFlow's ``resize_bilinear`` without corner alignment or half-pixel centres (the
+    rule of DeepLab's TFLite graphs): output pixel ``o`` reads input ``o * in / out``, the last
+    input pixel repeated past the edge. ``(B, H, W, C) -> (B, height, width, C)``, by gathers."""
+    def along(x, axis, out):
+        n = x.shape[axis]
+        source = np.arange(out) * (n / out)
+        low = np.floor(source).astype(np.int32)
+        high = np.minimum(low + 1, n - 1)
+        frac = (source - low).astype(np.float32)
+        shape = [1] * x.ndim
+        shape[axis] = out
+        frac = jnp.asarray(frac.reshape(shape), x.dtype)
+        return jnp.take(x, low, axis=axis) * (1 - frac) + jnp.take(x, high, axis=axis) * frac
+    return along(along(x, 1, height), 2, width)
+
+
+def resize_matrix(n: int, out: int) -> np.ndarray:
+    """``(out, n)``: :func:`resize_asymmetric_reference` along one axis as a matrix."""
+    source = np.arange(out) * (n / out)
+    low = np.floor(source).astype(np.int64)
+    high = np.minimum(low + 1, n - 1)
+    frac = source - low
+    matrix = np.zeros((out, n), np.float64)
+    np.add.at(matrix, (np.arange(out), low), 1 - frac)
+    np.add.at(matrix, (np.arange(out), high), frac)
+    return matrix.astype(np.float32)
+
+
+def resize_asymmetric(x: jax.Array, height: int, width: int) -> jax.Array:
+    """Equals :func:`resize_asymmetric_reference`: two small matrix products (rows, then
+    columns) instead of four gathers; a 1x1 map is broadcast."""
+    _, h, w, _ = x.shape
+    if h == w == 1:
+        return jnp.broadcast_to(x, (x.shape[0], height, width, x.shape[-1]))
+    rows = jnp.asarray(resize_matrix(h, height), x.dtype)
+    cols = jnp.asarray(resize_matrix(w, width), x.dtype)
+    y = jnp.einsum("oh,bhwc->bowc", rows, x)
+    return jnp.einsum("pw,bowc->bopc", cols, y)

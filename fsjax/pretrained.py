@@ -136,12 +136,9 @@ def _mobilenet_layers(num_blocks: int, output_stride: int | None = None) -> list
     stride, each later stride becomes 1 and multiplies the following blocks' dilation instead.
     """
     layers = [_Layer("backbone/stem", 3, 3, 32, 2, False, "relu6")]
-    channels, current, rate = 32, 2, 1
-    for i, (expansion, filters, stride) in enumerate(model.block_settings(num_blocks)):
-        if output_stride is not None and current == output_stride:
-            stride, dilation, rate = 1, rate, rate * stride
-        else:
-            dilation, current = 1, current * stride
+    channels = 32
+    for i, (expansion, filters, stride, dilation) in enumerate(
+            model.atrous_settings(model.block_settings(num_blocks), output_stride or 0)):
         layers += _block_layers(f"backbone/block_{i}", channels, expansion, filters, stride, dilation)
         channels = filters
     return layers
@@ -314,6 +311,16 @@ def _clamps_to_relu6(graph: _Graph, tensor: int) -> bool:
     return zero_point == info.min and abs((info.max - zero_point) * scale - 6.0) <= scale
 
 
+def _clamps_below_at_zero(graph: _Graph, tensor: int) -> bool:
+    """Whether an integer tensor's lowest value is 0 (a ReLU left to the output type's range)."""
+    t = graph.graph.Tensors(tensor)
+    quant, dtype = t.Quantization(), _NUMPY_TYPES.get(t.Type())
+    if quant is None or quant.ScaleLength() != 1 or dtype is None or dtype.kind == "f":
+        return False
+    zero_point = int(quant.ZeroPointAsNumpy()[0]) if quant.ZeroPointLength() else 0
+    return zero_point == np.iinfo(dtype).min
+
+
 def _options(graph: _Graph, k: int, opcode: int):
     """(stride_h, stride_w, dilation_h, dilation_w, padding, activation, depth_multiplier)."""
     table = graph.graph.Operators(k).BuiltinOptions()
@@ -341,6 +348,8 @@ def _read_conv(graph: _Graph, k: int, layer: _Layer) -> FoldedConv:
     if activation == "none" and opcode != _FULLY_CONNECTED and _clamps_to_relu6(graph, output):
         # An integer kernel clamps to its output type's range; [0, 6] there is ReLU6.
         activation = "relu6"
+    elif activation == "none" and layer.activation == "relu" and _clamps_below_at_zero(graph, output):
+        activation = "relu"
 
     kind = "depthwise conv" if layer.depthwise else "conv"
     ks, out = layer.kernel_size, layer.out_features
@@ -548,10 +557,76 @@ def freespace_variables(path: str | Path, num_blocks: int = model.FEATURE_BLOCKS
     return _variables(freespace_layers(path, num_blocks, head_blocks), "")
 
 
+# DeepLabV3+'s head (ModelConfig decoder "deeplab"): each conv's layer in FreespaceNet, told
+# apart in the file by (depthwise, input channels, output channels); the two 320 -> 256 convs
+# by whether an average pool feeds them. ``scene_logits`` is the file's own classifier.
+_DEEPLAB_HEAD = (
+    _Layer("head/aspp0", 1, 320, 256, 1, False, "relu"),
+    _Layer("head/image_pooling", 1, 320, 256, 1, False, "relu"),
+    _Layer("head/concat_projection", 1, 512, 256, 1, False, "relu"),
+    _Layer("head/feature_projection0", 1, 144, 48, 1, False, "relu"),
+    _Layer("head/decoder_conv0_depthwise", 3, 304, 304, 1, True, "relu"),
+    _Layer("head/decoder_conv0_pointwise", 1, 304, 256, 1, False, "relu"),
+    _Layer("head/decoder_conv1_depthwise", 3, 256, 256, 1, True, "relu"),
+    _Layer("head/decoder_conv1_pointwise", 1, 256, 256, 1, False, "relu"),
+    _Layer("scene_logits", 1, 256, None, 1, False, "none"),
+)
+_AVERAGE_POOL = tflite.BuiltinOperator.AVERAGE_POOL_2D
+
+
+def deeplab_layers(path: str | Path) -> list[FoldedConv]:
+    """Every convolution of a DeepLabV3+ MobileNetV2 file, named by FreespaceNet's variables
+    with decoder "deeplab": ``backbone/...`` (stem and 17 blocks at output stride 16), then
+    ``head/...`` (:data:`_DEEPLAB_HEAD`), then ``scene_logits`` (the file's 256 -> classes
+    classifier, which FreespaceNet's 2-class ``classifier`` does not take).
+
+    Raises:
+      FsjaxError: not a DeepLabV3+ MobileNetV2 file (an ImageNet file has no head), or a head
+        convolution missing or not as expected (names it).
+    """
+    path = Path(path)
+    backbone = _take(load_tflite_weights(path), _mobilenet_layers(model.DEEPLAB_BLOCKS, 16), path,
+                     "a DeepLabV3+ backbone")
+    graph = _Graph(path)
+    used = {conv.operator for conv in backbone}
+    found = {}
+    for k in range(graph.graph.OperatorsLength()):
+        if k in used or graph.opcode(k) not in (_CONV, _DEPTHWISE):
+            continue
+        op = graph.graph.Operators(k)
+        weights = graph.graph.Tensors(int(op.InputsAsNumpy()[1])).ShapeAsNumpy()
+        depthwise = graph.opcode(k) == _DEPTHWISE
+        in_features, out_features = int(weights[3]), int(weights[3] if depthwise else weights[0])
+        producer = graph.producers.get(int(op.InputsAsNumpy()[0]))
+        pooled = producer is not None and graph.opcode(producer) == _AVERAGE_POOL
+        for layer in _DEEPLAB_HEAD:
+            if (layer.depthwise == depthwise and layer.in_features == in_features
+                    and layer.out_features in (None, out_features)
+                    and (layer.name != "head/aspp0" or not pooled)
+                    and (layer.name != "head/image_pooling" or pooled)
+                    and layer.name not in found):
+                found[layer.name] = _read_conv(graph, k, layer)
+                break
+    missing = [layer.name for layer in _DEEPLAB_HEAD if layer.name not in found]
+    if missing:
+        raise FsjaxError(f"{path}: has no DeepLabV3+ head {missing[0]} (a "
+                         f"{_DEEPLAB_HEAD[[l.name for l in _DEEPLAB_HEAD].index(missing[0])].in_features}"
+                         f"-channel conv); decoder 'deeplab' loads only the DeepLabV3+ MobileNetV2 files")
+    return backbone + [found[layer.name] for layer in _DEEPLAB_HEAD]
+
+
+def deeplab_variables(path: str | Path) -> dict:
+    """``{'params', 'batch_stats'}`` of FreespaceNet (decoder "deeplab") from a DeepLabV3+ file:
+    ``backbone`` and ``head`` (everything but the 2-class ``classifier``)."""
+    return _variables([conv for conv in deeplab_layers(path) if conv.name != "scene_logits"], "")
+
+
 def load_into(variables: Mapping[str, Any], path: str | Path) -> dict:
     """FreespaceNet variables with the parts a TFLite file has replaced by its weights.
 
-    The ``backbone`` always; for a DeepLab file also ``head_block_0`` (:func:`freespace_layers`).
+    The ``backbone`` always; for a DeepLab file also ``head_block_0`` (:func:`freespace_layers`),
+    or, into the DeepLabV3+ network (decoder "deeplab"), its whole ``backbone`` and ``head``
+    (:func:`deeplab_variables`; only the 2-class ``classifier`` stays as it was).
     Every other leaf is kept as it is. Each replaced leaf keeps its shape, dtype and (for
     ``jax.Array`` leaves) its sharding. The number of blocks is read off the variables.
 
@@ -573,7 +648,10 @@ def load_into(variables: Mapping[str, Any], path: str | Path) -> dict:
                          f"(not FreespaceNet variables)") from None
     num_blocks = sum(1 for key in backbone if key.startswith("block_"))
     head_blocks = sum(1 for key in variables["params"] if key.startswith("head_block_"))
-    loaded = freespace_variables(path, num_blocks, head_blocks)
+    if "head" in variables["params"]:
+        loaded = deeplab_variables(path)
+    else:
+        loaded = freespace_variables(path, num_blocks, head_blocks)
     for collection in ("params", "batch_stats"):
         for part, new_tree in loaded[collection].items():
             old = traverse_util.flatten_dict(variables[collection][part])

@@ -18,7 +18,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from fsjax import model
+from fsjax import model, ops
 from fsjax.config import ModelConfig
 
 
@@ -30,7 +30,7 @@ class Stage(NamedTuple):
     name: str
     path: tuple[str, ...]
     inputs: tuple[str, ...]
-    output: str
+    output: str | tuple[str, ...]  # a tuple: the run returns one array for each name
     run: Callable
 
 
@@ -52,6 +52,8 @@ def stages(config: ModelConfig, kernels: Any = None) -> list[Stage]:
         return Stage("/".join(path) or output, path, inputs, output, run)
 
     out = [stage(("backbone", "stem"), ("image",), "x", _module(unit(wide(32), 3, 2)))]
+    if config.decoder == "deeplab":
+        return out + _deeplab_stages(config, kernels, stage)
     blocks = model.block_settings(model.FEATURE_BLOCKS, config.width, config.blocks_per_stage)
     for i, (expansion, filters, stride) in enumerate(blocks):
         block = model.InvertedResidual(expansion, filters, stride, config, kernels)
@@ -83,6 +85,27 @@ def stages(config: ModelConfig, kernels: Any = None) -> list[Stage]:
     out.append(stage(("classifier",), ("x",), "x", _module(conv(2, 1))))
     out.append(stage(("upsample_logits",), ("x",), "x",
                      _module(model.Upsample4(2, kernels, dtype), lambda y: y.astype(jnp.float32))))
+    return out
+
+
+def _deeplab_stages(config: ModelConfig, kernels, stage) -> list[Stage]:
+    """After the stem, decoder "deeplab"'s stages: each backbone block (the tapped one outputs
+    the stride-4 features too, as ``("x", "low")``), the whole DeepLabV3+ head, the classifier and
+    the resize to the input size."""
+    out = []
+    settings, tap_block = model.deeplab_blocks(config)
+    for i, (expansion, filters, stride, dilation) in enumerate(settings):
+        tap = i == tap_block
+        block = model.InvertedResidual(expansion, filters, stride, config, kernels, dilation, tap=tap)
+        out.append(stage(("backbone", f"block_{i}"), ("x",), ("x", "low") if tap else "x",
+                         _module(block)))
+    head = model.DeepLabHead(config, kernels)
+    out.append(stage(("head",), ("x", "low"), "x", lambda variables, x, low: head.apply(variables, x, low)))
+    dtype = jnp.bfloat16 if config.dtype == "bfloat16" else jnp.float32
+    out.append(stage(("classifier",), ("x",), "x", _module(model.Conv(2, 1, kernels=kernels, dtype=dtype))))
+    size = config.size
+    out.append(Stage("resize_logits", (), ("x",), "x", lambda variables, x: ops.resize_asymmetric(
+        x, size, size).astype(jnp.float32)))
     return out
 
 
@@ -125,7 +148,9 @@ def chain(config: ModelConfig, variables, image, aux=None, kernels: Any = None):
         fn = jax.jit(functools.partial(stage.run, _variables_at(variables, stage.path)))
         args = tuple(state[name] for name in stage.inputs)
         runs.append((stage, fn, args))
-        state[stage.output] = fn(*args)
+        result = fn(*args)
+        state.update(zip(stage.output, result) if isinstance(stage.output, tuple)
+                     else [(stage.output, result)])
     return runs, state["x"]
 
 

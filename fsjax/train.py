@@ -233,8 +233,9 @@ def _layer(tree: dict, path) -> dict:
     return tree
 
 
-def data_bn_init(model_config: ModelConfig, variables: dict, images, scope: str = "backbone") -> dict:
-    """``variables`` with each batch-norm layer under ``scope`` rescaled so that its train mode
+def data_bn_init(model_config: ModelConfig, variables: dict, images,
+                 scopes: tuple[str, ...] = ("backbone", "head")) -> dict:
+    """``variables`` with each batch-norm layer under ``scopes`` rescaled so that its train mode
     (batch statistics) computes what its eval mode computed (TrainConfig.bn_init="data").
 
     A layer computing ``a * x + c`` in eval mode (``a = scale / sqrt(var + eps)``,
@@ -248,14 +249,15 @@ def data_bn_init(model_config: ModelConfig, variables: dict, images, scope: str 
     Args:
       variables: ``{'params', 'batch_stats'}`` (host or device arrays).
       images: a sequence of ``(B, S, S, 3)`` float/uint8 [0, 255] batches at model size.
-      scope: the top-level module whose layers are changed (default the ImageNet backbone).
+      scopes: the top-level modules whose layers are changed (default the pretrained parts:
+        the MobileNetV2 backbone, and the DeepLabV3+ head of decoder "deeplab").
     """
     from fsjax.model import BN_EPSILON
 
     params = flax.core.unfreeze(jax.tree_util.tree_map(np.asarray, variables["params"]))
     stats = flax.core.unfreeze(jax.tree_util.tree_map(np.asarray, variables["batch_stats"]))
     for path, (mu, square) in batch_norm_moments(model_config, variables, images).items():
-        if path[0] != scope:
+        if path[0] not in scopes:
             continue
         s2 = np.maximum(square - mu ** 2, 0.0)
         p, b = _layer(params, path), _layer(stats, path)

@@ -68,6 +68,25 @@ def test_bilinear_upsampling_equals_its_transposed_convolution(shape, stride):
     np.testing.assert_allclose(ops.conv_transpose_reference(x, kernel, stride), plain, atol=1e-5)
 
 
+@pytest.mark.parametrize("shape,size", [((2, 8, 8, 3), (32, 32)), ((1, 5, 7, 2), (20, 28)),
+                                        ((1, 1, 1, 4), (6, 6)), ((1, 9, 9, 2), (4, 5))])
+def test_asymmetric_resize_equals_its_gathers(shape, size):
+    x = jax.random.normal(jax.random.PRNGKey(3), shape)
+    fast = ops.resize_asymmetric(x, *size)
+    plain = ops.resize_asymmetric_reference(x, *size)
+    assert fast.shape == plain.shape == (shape[0], *size, shape[3])
+    np.testing.assert_allclose(fast, plain, atol=1e-5)
+
+
+def test_asymmetric_resize_follows_tensorflows_rule():
+    # resize_bilinear(align_corners=False, half_pixel_centers=False): output o reads input o/4
+    row = jnp.asarray([0.0, 4.0, 8.0]).reshape(1, 3, 1, 1)
+    expected = [0, 1, 2, 3, 4, 5, 6, 7, 8, 8, 8, 8]
+    np.testing.assert_allclose(ops.resize_asymmetric(row, 12, 1)[0, :, 0, 0], expected, atol=1e-6)
+    np.testing.assert_allclose(ops.resize_asymmetric_reference(row, 12, 1)[0, :, 0, 0], expected,
+                               atol=1e-6)
+
+
 def test_conv_transpose_dispatch_by_block_size(monkeypatch):
     x = jax.random.normal(jax.random.PRNGKey(5), (1, 3, 3, 2))
     kernel = jax.random.normal(jax.random.PRNGKey(6), (8, 8, 2, 3))

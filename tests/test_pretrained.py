@@ -18,7 +18,7 @@ import pytest
 import tflite
 from flax import traverse_util
 
-from fsjax import model, pretrained
+from fsjax import model, ops, pretrained
 from fsjax.config import ModelConfig
 from fsjax.errors import FsjaxError
 
@@ -375,12 +375,12 @@ class _Stop(Exception):
 
 
 @functools.lru_cache(maxsize=None)
-def _teacher_forced(size: int, parts: tuple[str, ...]):
+def _teacher_forced(config: ModelConfig, parts: tuple[str, ...]):
     """Jitted ``(variables, inputs) -> outputs`` of FreespaceNet's ``parts``, each ConvBN and
     InvertedResidual named in ``inputs`` fed that input instead of its predecessor's output
     (the graph's own), so each layer is checked alone. XLA's kernels: the fast ones are proven
     equal to them in test_ops."""
-    net = model.FreespaceNet(ModelConfig(size=size), kernels="xla")
+    net = model.FreespaceNet(config, kernels="xla")
 
     def forward(variables, inputs):
         outputs = {}
@@ -393,8 +393,9 @@ def _teacher_forced(size: int, parts: tuple[str, ...]):
                 raise _Stop
             name = "/".join(where)
             if name in inputs and isinstance(context.module, (model.ConvBN, model.InvertedResidual)):
-                outputs[name] = next_fun(inputs[name], *args[1:], **kwargs)
-                return outputs[name]
+                result = next_fun(inputs[name], *args[1:], **kwargs)
+                outputs[name] = result[0] if isinstance(result, tuple) else result  # a tapped block
+                return result
             return next_fun(*args, **kwargs)
 
         try:
@@ -407,8 +408,11 @@ def _teacher_forced(size: int, parts: tuple[str, ...]):
     return jax.jit(forward)
 
 
-def _activation_errors(assets: Path, variables, filename: str, size: int) -> dict:
-    """``{fsjax layer or block: (max abs error, tolerance)}`` of a file's layers in FreespaceNet.
+def _activation_errors(assets: Path, variables, filename: str, size: int,
+                       config: ModelConfig | None = None) -> dict:
+    """``{fsjax layer or block: (max abs error, tolerance)}`` of a file's layers in FreespaceNet
+    (``config``: default the paper's network at ``size``; decoder "deeplab" takes every layer
+    of a DeepLab file but its 32-class logits).
 
     Tolerances, from the graph's scales: an integer conv's accumulator is exact on the same
     dequantized inputs and weights; requantizing it (a fixed-point multiply, then a rounding
@@ -418,7 +422,9 @@ def _activation_errors(assets: Path, variables, filename: str, size: int) -> dic
     """
     path = assets / filename
     graph = _GraphActivations(path, _cat_image(assets, size))
-    layers = pretrained.freespace_layers(path)
+    config = config or ModelConfig(size=size)
+    layers = ([c for c in pretrained.deeplab_layers(path) if c.name != "scene_logits"]
+              if config.decoder == "deeplab" else pretrained.freespace_layers(path))
     inputs, expected = {}, {}
     for conv in layers:
         source, output = graph.io(conv.operator)
@@ -435,7 +441,7 @@ def _activation_errors(assets: Path, variables, filename: str, size: int) -> dic
         expected[block] = ((add, graph.step_and_range(project)[0] + graph.step_and_range(add)[0])
                            if add is not None else (project, graph.step_and_range(project)[0]))
     parts = tuple(sorted({name.split("/")[0] for name in inputs}))
-    outputs = _teacher_forced(size, parts)(pretrained.load_into(variables, path), inputs)
+    outputs = _teacher_forced(config, parts)(pretrained.load_into(variables, path), inputs)
     assert set(outputs) == set(expected)  # every layer taken from the file was run and checked
     errors = {}
     for name, (tensor, tolerance) in expected.items():
@@ -452,3 +458,48 @@ def test_imported_layers_match_the_graphs_own_activations(assets_dir, freespace_
     assert not over, (f"{filename}: {len(over)} of {len(errors)} layers off the graph's activations "
                       f"by more than their quantization allows: "
                       + ", ".join(f"{n} {e:.4f} > {t:.4f}" for _, n, e, t in over[:4]))
+
+
+@pytest.fixture(scope="module")
+def deeplab_variables():
+    """Random variables of FreespaceNet with decoder "deeplab" at the ADE20K files' 512."""
+    return model.init_variables(DEEPLAB_512, jax.random.PRNGKey(0))
+
+
+DEEPLAB_512 = ModelConfig(size=512, aux=False, decoder="deeplab")
+
+
+@pytest.mark.parametrize("filename", [ADE_UINT8, ADE_INT8])
+def test_the_deeplab_network_takes_every_layer_of_the_graph(assets_dir, deeplab_variables, filename):
+    errors = _activation_errors(assets_dir, deeplab_variables, filename, 512, DEEPLAB_512)
+    assert {name.split("/")[0] for name in errors} == {"backbone", "head"}
+    assert sum(name.startswith("head/") for name in errors) == 8
+    over = sorted(((e / t, n, e, t) for n, (e, t) in errors.items() if e > t), reverse=True)
+    assert not over, (f"{filename}: {len(over)} of {len(errors)} layers off the graph's activations "
+                      f"by more than their quantization allows: "
+                      + ", ".join(f"{n} {e:.4f} > {t:.4f}" for _, n, e, t in over[:4]))
+
+
+def test_the_deeplab_network_parses_the_scene_as_the_graph_does(assets_dir, deeplab_variables):
+    """End to end: the imported network's features, through the file's own 32-class logits and
+    the graph's resize, pick the class the graph's ArgMax picks (cat.bmp: 94 % of the pixels;
+    the rest are near-ties the int8 graph's rounding decides)."""
+    path = assets_dir / ADE_INT8
+    image = _cat_image(assets_dir, 512)
+    graph = _GraphActivations(path, image)
+    (output,) = graph.interpreter.get_output_details()
+    parsed = graph.interpreter.get_tensor(output["index"])[0]
+    variables = pretrained.load_into(deeplab_variables, path)
+    net = model.FreespaceNet(DEEPLAB_512, kernels="xla")
+    _, state = jax.jit(lambda v, x: net.apply(v, x, capture_intermediates=True,
+                                              mutable=["intermediates"]))(variables, image[None])
+    features = np.asarray(state["intermediates"]["head"]["__call__"][0])
+    (logits,) = [c for c in pretrained.deeplab_layers(path) if c.name == "scene_logits"]
+    scores = np.einsum("bhwc,co->bhwo", features, logits.kernel[0, 0]) + logits.bias
+    classes = np.asarray(ops.resize_asymmetric(scores, 512, 512)).argmax(-1)[0]
+    assert (classes == parsed).mean() > 0.9
+
+
+def test_an_imagenet_file_has_no_deeplab_head(assets_dir):
+    with pytest.raises(FsjaxError, match=f"{QUANT}: backbone/block_13/depthwise"):
+        pretrained.deeplab_layers(assets_dir / QUANT)

@@ -10,8 +10,10 @@ from helpers import SMALL
 
 LIGHT = ModelConfig(size=64, width=0.5, blocks_per_stage=1, decoder="separable",
                     feature_upsample="bilinear")
+DEEPLAB = ModelConfig(size=64, aux=False, width=0.5, blocks_per_stage=1, decoder="deeplab")
 CONFIGS = {"paper": ModelConfig(), "small": SMALL, "light-decoder": LIGHT,
-           "no-aux-no-pyramid": ModelConfig(size=64, aux=False, pyramid=False, width=0.5)}
+           "no-aux-no-pyramid": ModelConfig(size=64, aux=False, pyramid=False, width=0.5),
+           "deeplab": ModelConfig(size=512, aux=False, decoder="deeplab"), "small-deeplab": DEEPLAB}
 
 
 @pytest.mark.parametrize("name", CONFIGS)
@@ -23,7 +25,7 @@ def test_stage_multiply_adds_sum_to_the_flop_count(name):
     assert 2 * sum(r["macs"] for r in rows) == model.count_flops(config), \
         f"convolutions in no stage: {sorted(set(layers) - set(owned))}"
     assert sorted(owned) == sorted(layers), "each convolution in exactly one stage"
-    assert all(r["macs"] > 0 for r in rows if r["stage"] != "concatenate")
+    assert all(r["macs"] > 0 for r in rows if r["stage"] not in ("concatenate", "resize_logits"))
 
 
 def test_stages_follow_the_config():
@@ -34,11 +36,15 @@ def test_stages_follow_the_config():
     small = [s.name for s in stages.stages(ModelConfig(size=64, aux=False, pyramid=False, blocks_per_stage=1))]
     assert sum(n.startswith("backbone/block_") for n in small) == 5 and "head_block_1" not in small
     assert not any(n.startswith(("pyramid", "aux")) or n == "concatenate" for n in small)
+    deeplab = stages.stages(ModelConfig(aux=False, decoder="deeplab"))
+    assert sum(s.name.startswith("backbone/block_") for s in deeplab) == 17
+    assert [s.output for s in deeplab if s.name == "backbone/block_2"] == [("x", "low")]
+    assert [s.name for s in deeplab][-3:] == ["head", "classifier", "resize_logits"]
 
 
 @pytest.mark.parametrize("config", [SMALL, ModelConfig(size=32, aux=False, pyramid=False, width=0.25,
-                                                       blocks_per_stage=1), LIGHT],
-                         ids=["small", "no-branches", "light-decoder"])
+                                                       blocks_per_stage=1), LIGHT, DEEPLAB],
+                         ids=["small", "no-branches", "light-decoder", "deeplab"])
 def test_chained_stages_compute_the_network(config):
     # the seeds and batch of time_stages: its compiled stages are the same programs
     variables = model.init_variables(config, jax.random.PRNGKey(0))
