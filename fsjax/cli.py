@@ -45,9 +45,11 @@ def _train_model_config(args):
     saved = checkpoint.saved_model_config(Path(source)) if source else None
     if saved is None:
         return config
-    return dataclasses.replace(config, **{field: getattr(saved, field)
-                                          for field in recipes.MODEL_FIELDS
-                                          if getattr(args, field) is None})
+    fields = {field: getattr(saved, field) for field in recipes.MODEL_FIELDS
+              if getattr(args, field) is None}
+    if fields.get("decoder", config.decoder) == "deeplab":
+        fields["aux"] = False  # the DeepLabV3+ network has no aux input
+    return dataclasses.replace(config, **fields)
 
 
 def cmd_info(args) -> int:

@@ -6,7 +6,7 @@ import dataclasses
 import pytest
 
 from fsjax import recipes
-from fsjax.config import TrainConfig
+from fsjax.config import ModelConfig, TrainConfig
 from fsjax.data.augment import AugmentConfig
 from fsjax.errors import FsjaxError
 
@@ -100,3 +100,21 @@ def test_a_run_continued_keeps_its_decoder_unless_told_otherwise(tmp_path):
     fresh = built("--out", str(tmp_path / "new"))
     assert (fresh.decoder, fresh.feature_upsample) == ("separable", "bilinear")
     assert built("--out", str(tmp_path / "new"), "--resume") == fresh  # nothing to resume yet
+
+
+def test_the_deeplab_network_is_built_without_aux_and_kept_on_init(tmp_path):
+    import jax
+
+    from fsjax import cli, model
+    from helpers import write_checkpoint
+
+    parser = cli.build_parser()
+    built = lambda *flags: cli._train_model_config(  # noqa: E731
+        parser.parse_args(["train", "--data", "x", "--size", "32", "--width", "0.25",
+                           "--blocks-per-stage", "1", *flags]))
+    fresh = built("--out", str(tmp_path / "new"), "--decoder", "deeplab")
+    assert (fresh.decoder, fresh.aux) == ("deeplab", False)
+    run = write_checkpoint(tmp_path / "deeplab", fresh, model.init_variables(fresh, jax.random.PRNGKey(0)))
+    assert built("--out", str(tmp_path / "next"), "--init", str(run)) == fresh
+    with pytest.raises(FsjaxError, match="field 'aux'"):
+        ModelConfig(decoder="deeplab")
