@@ -5,7 +5,7 @@ a hole is not free though it looks like floor::
     python experiments/teacher_dropoffs.py --data "synthetic:?seed=0&n=32" \\
         --model ../shared/assets/deeplabv3_mnv2_ade20k_int8.tflite
 
-Prints, for each ``min_confidence``: the share of pixels the teacher labels (the rest it
+Prints, for each ``min_confidence`` (and each ``--decide`` rule of the spec): the share of pixels the teacher labels (the rest it
 ignores), its freespace IoU and false-free rate (obstacle pixels labelled free) on those, and
 the false-free rate on drop-off pixels: those whose first hit is a lower tread or a pit's
 bottom (a ledge's or stair's lower floor, a hole; :mod:`fsjax.data.synthetic`), and a pit's
@@ -85,6 +85,8 @@ def main(argv=None) -> None:
     parser.add_argument("--free", default="floor,rug")
     parser.add_argument("--min-confidence", type=float, nargs="*", default=[0.0, 0.6, 0.9],
                         help="teacher labellings to score (none: models only)")
+    parser.add_argument("--decide", nargs="+", default=["class"], choices=("class", "label"),
+                        help="the teacher's decision rules to score (the spec's 'decide')")
     parser.add_argument("--checkpoint", action="append", default=[],
                         help="a trained run (or checkpoint) to score too; repeatable")
     args = parser.parse_args(argv)
@@ -97,12 +99,12 @@ def main(argv=None) -> None:
     print(f"{args.data} [{args.split}]: {len(truth)} frames; drop-off pixels "
           f"{dropoff.mean():.2%}, in {int(dropoff.any(axis=(1, 2)).sum())} frames; "
           f"teacher {Path(args.model).name}, free={args.free}")
-    for threshold in args.min_confidence:
+    for decide, threshold in ((d, t) for d in args.decide for t in args.min_confidence):
         teacher = load_dataset(f"teacher:{args.data}?model={args.model}&free={args.free}"
-                               f"&min_confidence={threshold:g}", args.split)
+                               f"&min_confidence={threshold:g}&decide={decide}", args.split)
         assert teacher.names == truth.names
         result = scores(truth.labels, teacher.labels, dropoff)
-        print(f"min_confidence={threshold:g}: labelled {result['labelled']:.3f}  "
+        print(f"decide={decide} min_confidence={threshold:g}: labelled {result['labelled']:.3f}  "
               f"IoU free {result['iou_free']:.3f}  false free {result['false_free']:.3f}"
               f"{dropoff_text(result)}")
     if args.checkpoint:

@@ -95,6 +95,44 @@ def test_label_logic_on_a_made_up_class_map():
                                   [[OBSTACLE, FREE, FREE, IGNORE]] * 2)
 
 
+def test_decide_label_takes_the_most_probable_label_not_the_top_class():
+    table = np.array([OBSTACLE, OBSTACLE, FREE, IGNORE], np.uint8)  # other, wall, floor, mirror
+    # Softmax per pixel over the 4 classes. Pixel 0: floor is the top class at 0.4, but the
+    # two obstacle classes sum to 0.55. Pixel 1: floor 0.45 outweighs the obstacles' 0.35.
+    # Pixel 2: the ignored class outweighs both labels.
+    softmax = np.array([[[0.3, 0.25, 0.4, 0.05], [0.2, 0.15, 0.45, 0.2],
+                         [0.2, 0.1, 0.1, 0.6]]], np.float32)
+    probabilities = classes.label_probabilities(np.log(softmax), table)
+    top_class = softmax.argmax(-1)
+    np.testing.assert_array_equal(classes.teacher_labels(top_class, probabilities, table, 0.0),
+                                  [[FREE, FREE, IGNORE]])
+    np.testing.assert_array_equal(classes.most_probable_labels(probabilities),
+                                  [[OBSTACLE, FREE, IGNORE]])
+    np.testing.assert_array_equal(classes.teacher_labels(None, probabilities, table, 0.0),
+                                  [[OBSTACLE, FREE, IGNORE]])
+    # the confidence rule applies to the chosen label: 0.55 and 0.45 are below 0.6
+    np.testing.assert_array_equal(classes.teacher_labels(None, probabilities, table, 0.6),
+                                  [[IGNORE, IGNORE, IGNORE]])
+
+
+def test_decide_label_on_the_real_model_is_cached_apart_and_follows_the_probabilities(
+        assets_dir, frame_dir, cache, litert):
+    spec = f"teacher:{frame_dir}?model={assets_dir / INT8}&free=floor&val=0&min_confidence=0"
+    by_class = load_dataset(spec, "train")
+    by_label = load_dataset(spec + "&decide=label", "train")
+    assert "&decide=label" in by_label.source and "&decide" not in by_class.source
+    assert len({p.parent for p in (cache / "teacher").rglob("*.png")}) == 2
+    teacher = network.open_teacher(network.read_model(assets_dir / INT8))
+    table = classes.class_table(classes.ADE20K_32, ("floor",))
+    changed = 0
+    for frame, labels, class_labels in zip(by_label.frames, by_label.labels, by_class.labels):
+        _, logits = teacher.predict(frame)
+        p = teacher.to_frame(classes.label_probabilities(logits, table), FRAME_SIZE)
+        np.testing.assert_array_equal(labels == FREE, p[..., 1] > p[..., 0])
+        changed += int((labels != class_labels).sum())
+    assert changed > 0  # the two decisions differ somewhere on these frames
+
+
 def test_label_probabilities_sum_the_softmax_over_each_labels_classes():
     table = np.array([OBSTACLE, FREE, FREE, IGNORE], np.uint8)
     logits = np.log(np.array([[0.1, 0.2, 0.3, 0.4], [0.25, 0.25, 0.25, 0.25]], np.float32)) + 3.0
@@ -207,6 +245,8 @@ def test_the_built_in_class_names_are_the_label_file(assets_dir):
                                        r"from 0 to 1, got '1\.5'$"),
     ("model=MODEL&unsure=free", r"^teacher: option 'unsure' must be one of ignore, obstacle, got "
                                 r"'free'$"),
+    ("model=MODEL&decide=vote", r"^teacher: option 'decide' must be one of class, label, got "
+                                r"'vote'$"),
     ("free=floor", r"^teacher: needs option 'model=PATH\.tflite'"),
     ("model=MODEL&n=5", r"^teacher: unknown option\(s\) n; known: model,"),
 ])

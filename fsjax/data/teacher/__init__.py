@@ -3,7 +3,7 @@ ignored, so fsjax trains on a robot's own video without a drawn mask.
 
 The spec (``teacher`` in :mod:`fsjax.data.spec`)::
 
-    teacher:FRAMES?model=PATH.tflite[&free=floor,rug&ignore=NAMES&min_confidence=0.6&unsure=ignore&val=0.1]
+    teacher:FRAMES?model=PATH.tflite[&free=floor,rug&ignore=NAMES&min_confidence=0.6&unsure=ignore&decide=class&val=0.1]
 
 * ``FRAMES``: a folder of images (sorted by name), a video file, or another dataset spec
   (``camvid:DIR``, ``nyu:DIR``, ``folder:DIR``, ``synthetic:?...``), whose frames are used and
@@ -20,6 +20,11 @@ The spec (``teacher`` in :mod:`fsjax.data.spec`)::
   classes of the ADE20K files (:data:`~fsjax.data.teacher.classes.ADE20K_32`).
 * ``min_confidence``: a pixel whose label's probability (the softmax summed over the classes
   of that label) is below this is ignored; default 0.6; 0 keeps every label.
+* ``decide``: how a pixel's label is chosen: ``class`` (the default), the label of the graph's
+  own most probable class (its ``ARG_MAX``); ``label``, the label whose classes together are
+  most probable (softmax summed over the classes of each label). They differ where, say,
+  ``floor`` is the top class at 40 % but the obstacle classes sum to 60 %: ``label`` calls it
+  obstacle. It needs a file that keeps its logits.
 * ``unsure``: what such a pixel becomes: ``ignore`` (the default: the student learns nothing
   there) or ``obstacle`` (free only where the teacher is sure: the safe side for a robot).
 * Splits: a wrapped spec's own. A folder or video has none: *train* is its frames but the
@@ -43,9 +48,9 @@ from tqdm import tqdm
 
 from fsjax.data.dataset import IGNORE, OBSTACLE, SPLITS, Dataset
 from fsjax.data.teacher import cache, network
-from fsjax.data.teacher.classes import (ADE20K_32, DEFAULT_FREE, DEFAULT_IGNORE,
-                                        DEFAULT_MIN_CONFIDENCE, class_table, label_probabilities,
-                                        read_class_names, teacher_labels)
+from fsjax.data.teacher.classes import (ADE20K_32, DECISIONS, DEFAULT_DECIDE, DEFAULT_FREE,
+                                        DEFAULT_IGNORE, DEFAULT_MIN_CONFIDENCE, class_table,
+                                        label_probabilities, read_class_names, teacher_labels)
 from fsjax.errors import FsjaxError
 
 DEFAULT_VAL = 0.1
@@ -55,7 +60,7 @@ UNSURE = {"ignore": IGNORE, "obstacle": OBSTACLE}  # option 'unsure': the label 
 def load_teacher(frames: str, split: str, model: str, free: Sequence[str] = DEFAULT_FREE,
                  ignore: Sequence[str] = DEFAULT_IGNORE, min_confidence: Optional[float] = None,
                  val: Optional[float] = None, labels: Optional[str] = None,
-                 unsure: str = "ignore") -> Dataset:
+                 unsure: str = "ignore", decide: str = DEFAULT_DECIDE) -> Dataset:
     """One split of ``frames`` labelled by the teacher ``model`` (module docstring).
 
     Args:
@@ -67,6 +72,7 @@ def load_teacher(frames: str, split: str, model: str, free: Sequence[str] = DEFA
       val: 0..1, the val share of a folder or video; None: :data:`DEFAULT_VAL`.
       labels: a class-name file; None: :data:`ADE20K_32`.
       unsure: ``ignore`` or ``obstacle``, the label of a pixel below ``min_confidence``.
+      decide: ``class`` or ``label`` (module docstring).
 
     Raises:
       FsjaxError: one line naming the option and the problem (model file, class, share,
@@ -84,25 +90,33 @@ def load_teacher(frames: str, split: str, model: str, free: Sequence[str] = DEFA
     if unsure not in UNSURE:
         raise FsjaxError(f"teacher: option 'unsure' must be one of {', '.join(UNSURE)}, got "
                          f"{unsure!r}")
+    if decide not in DECISIONS:
+        raise FsjaxError(f"teacher: option 'decide' must be one of {', '.join(DECISIONS)}, got "
+                         f"{decide!r}")
+    if decide == "label" and model_file.graph.logits is None:
+        raise FsjaxError(f"teacher: option 'decide=label': {model!r} keeps no logits to read "
+                         f"the labels' probabilities from; use decide=class")
     if min_confidence is None:
         min_confidence = DEFAULT_MIN_CONFIDENCE if model_file.graph.logits is not None else 0.0
     elif min_confidence > 0 and model_file.graph.logits is None:
         raise FsjaxError(f"teacher: option 'min_confidence': {model!r} keeps no logits to "
                          f"read a confidence from; set min_confidence=0")
     images, frame_names = split_frames(frames, split, val)
-    label_maps = label_frames(images, model_file, table, min_confidence, unsure)
+    label_maps = label_frames(images, model_file, table, min_confidence, unsure, decide)
     options = f"model={model_file.path}&free={','.join(free)}"
     options += f"&ignore={','.join(ignore)}" if ignore else ""
     options += f"&min_confidence={min_confidence:g}"
     options += f"&unsure={unsure}" if unsure != "ignore" else ""
+    options += f"&decide={decide}" if decide != DEFAULT_DECIDE else ""
     return Dataset(images, label_maps, frame_names, f"teacher:{frames}?{options} [{split}]")
 
 
 def label_frames(frames: np.ndarray, model: network.ModelFile, table: np.ndarray,
-                 min_confidence: float, unsure: str = "ignore") -> np.ndarray:
+                 min_confidence: float, unsure: str = "ignore",
+                 decide: str = DEFAULT_DECIDE) -> np.ndarray:
     """``(N, H, W) uint8`` teacher labels of ``(N, H, W, 3) uint8`` frames, read-only: from the
     disk cache, the rest labelled now (the interpreter is only built when one is missing)."""
-    folder = cache.labelling_folder(model.sha256, table, min_confidence, unsure)
+    folder = cache.labelling_folder(model.sha256, table, min_confidence, unsure, decide)
     keys = [cache.frame_key(frame) for frame in frames]
     size = frames.shape[1:3]
     out = np.empty(frames.shape[:3], np.uint8)
@@ -117,20 +131,22 @@ def label_frames(frames: np.ndarray, model: network.ModelFile, table: np.ndarray
         teacher = network.open_teacher(model)
         for i in tqdm(missing, desc="teacher labelling", unit="frame", disable=None,
                       leave=False):
-            out[i] = label_frame(teacher, frames[i], table, min_confidence, unsure)
+            out[i] = label_frame(teacher, frames[i], table, min_confidence, unsure, decide)
             cache.save(folder, keys[i], out[i])
     out.setflags(write=False)
     return out
 
 
 def label_frame(teacher: network.Teacher, frame: np.ndarray, table: np.ndarray,
-                min_confidence: float, unsure: str = "ignore") -> np.ndarray:
+                min_confidence: float, unsure: str = "ignore",
+                decide: str = DEFAULT_DECIDE) -> np.ndarray:
     """``(H, W) uint8`` labels of one ``(H, W, 3) uint8`` frame."""
     classes, logits = teacher.predict(frame)
     probabilities = None
-    if logits is not None and min_confidence > 0:
+    if logits is not None and (min_confidence > 0 or decide == "label"):
         probabilities = teacher.to_frame(label_probabilities(logits, table), frame.shape[:2])
-    return teacher_labels(classes, probabilities, table, min_confidence, UNSURE[unsure])
+    return teacher_labels(classes if decide == "class" else None, probabilities, table,
+                          min_confidence, UNSURE[unsure])
 
 
 def split_frames(frames: str, split: str, val: Optional[float]) -> tuple[np.ndarray, tuple]:

@@ -1,7 +1,7 @@
 """The teacher's classes as free space, obstacle or ignored, and the labels that follow.
 
 Pure functions of arrays: a class table (class index -> label), the probability of each label
-from the logits, and a frame's labels from its class map and those probabilities.
+from the logits, and a frame's labels from its class map or from those probabilities.
 """
 
 from __future__ import annotations
@@ -25,6 +25,11 @@ ADE20K_32 = ("other", "wall", "building", "sky", "floor", "tree", "ceiling", "ro
 DEFAULT_FREE = ("floor", "rug")
 DEFAULT_IGNORE = ()
 DEFAULT_MIN_CONFIDENCE = 0.6
+# How a pixel's label is chosen: "class", the label of the graph's most probable class (its
+# ArgMax); "label", the label whose classes together are most probable (the better two-way
+# decision where no single obstacle class wins but obstacles together do; needs the logits).
+DECISIONS = ("class", "label")
+DEFAULT_DECIDE = "class"
 
 
 def read_class_names(path: str | Path, field: str = "teacher: option 'labels'") -> tuple[str, ...]:
@@ -96,14 +101,30 @@ def label_probabilities(logits: np.ndarray, table: np.ndarray) -> np.ndarray:
     return (shifted @ groups) / shifted.sum(axis=-1, keepdims=True)
 
 
-def teacher_labels(classes: np.ndarray, probabilities: np.ndarray | None, table: np.ndarray,
-                   min_confidence: float, unsure: int = IGNORE) -> np.ndarray:
+def most_probable_labels(probabilities: np.ndarray) -> np.ndarray:
+    """Each pixel's most probable label (``decide=label``).
+
+    Args:
+      probabilities: ``(H, W, 2) float32`` p(``OBSTACLE``), p(``FREE``)
+        (:func:`label_probabilities`); the rest is p(``IGNORE``).
+
+    Returns:
+      ``(H, W) uint8``: ``OBSTACLE``, ``FREE`` or ``IGNORE``, the first of the largest.
+    """
+    ignored = 1.0 - probabilities.sum(axis=-1, keepdims=True)
+    choice = np.concatenate([probabilities, ignored], axis=-1).argmax(axis=-1)
+    return np.array([OBSTACLE, FREE, IGNORE], np.uint8)[choice]
+
+
+def teacher_labels(classes: np.ndarray | None, probabilities: np.ndarray | None,
+                   table: np.ndarray, min_confidence: float, unsure: int = IGNORE) -> np.ndarray:
     """A frame's labels: each pixel's class through ``table``, ``unsure`` (``IGNORE``, or
     ``OBSTACLE``: free only where the teacher is sure) where the label's own probability is
     below ``min_confidence``.
 
     Args:
-      classes: ``(H, W)`` integer class map.
+      classes: ``(H, W)`` integer class map, or None: each pixel's most probable label
+        (:func:`most_probable_labels`) instead of its class's.
       probabilities: ``(H, W, 2) float32`` p(``OBSTACLE``), p(``FREE``)
         (:func:`label_probabilities`), or None: no pixel is ignored for its confidence.
       table: ``(C,) uint8`` (:func:`class_table`).
@@ -113,7 +134,7 @@ def teacher_labels(classes: np.ndarray, probabilities: np.ndarray | None, table:
     Returns:
       ``(H, W) uint8``: ``OBSTACLE``, ``FREE`` or ``IGNORE``.
     """
-    labels = table[classes]
+    labels = table[classes] if classes is not None else most_probable_labels(probabilities)
     if probabilities is None or min_confidence <= 0:
         return labels
     confidence = np.where(labels == FREE, probabilities[..., 1], probabilities[..., 0])
