@@ -299,26 +299,28 @@ class _Graph:
         return found
 
 
-def _clamps_to_relu6(graph: _Graph, tensor: int) -> bool:
-    """Whether an integer tensor can hold only [0, 6] (to within one step)."""
+def _integer_range(graph: _Graph, tensor: int) -> tuple[float, float, float] | None:
+    """``(lowest, highest, step)`` an integer tensor with one scale can hold; None otherwise."""
     t = graph.graph.Tensors(tensor)
     quant, dtype = t.Quantization(), _NUMPY_TYPES.get(t.Type())
     if quant is None or quant.ScaleLength() != 1 or dtype is None or dtype.kind == "f":
-        return False
+        return None
     scale = float(quant.ScaleAsNumpy()[0])
     zero_point = int(quant.ZeroPointAsNumpy()[0]) if quant.ZeroPointLength() else 0
     info = np.iinfo(dtype)
-    return zero_point == info.min and abs((info.max - zero_point) * scale - 6.0) <= scale
+    return (info.min - zero_point) * scale, (info.max - zero_point) * scale, scale
+
+
+def _clamps_to_relu6(graph: _Graph, tensor: int) -> bool:
+    """Whether an integer tensor can hold only [0, 6] (to within one step)."""
+    held = _integer_range(graph, tensor)
+    return held is not None and held[0] == 0 and abs(held[1] - 6.0) <= held[2]
 
 
 def _clamps_below_at_zero(graph: _Graph, tensor: int) -> bool:
     """Whether an integer tensor's lowest value is 0 (a ReLU left to the output type's range)."""
-    t = graph.graph.Tensors(tensor)
-    quant, dtype = t.Quantization(), _NUMPY_TYPES.get(t.Type())
-    if quant is None or quant.ScaleLength() != 1 or dtype is None or dtype.kind == "f":
-        return False
-    zero_point = int(quant.ZeroPointAsNumpy()[0]) if quant.ZeroPointLength() else 0
-    return zero_point == np.iinfo(dtype).min
+    held = _integer_range(graph, tensor)
+    return held is not None and held[0] == 0
 
 
 def _options(graph: _Graph, k: int, opcode: int):
@@ -607,11 +609,11 @@ def deeplab_layers(path: str | Path) -> list[FoldedConv]:
                     and layer.name not in found):
                 found[layer.name] = _read_conv(graph, k, layer)
                 break
-    missing = [layer.name for layer in _DEEPLAB_HEAD if layer.name not in found]
+    missing = [layer for layer in _DEEPLAB_HEAD if layer.name not in found]
     if missing:
-        raise FsjaxError(f"{path}: has no DeepLabV3+ head {missing[0]} (a "
-                         f"{_DEEPLAB_HEAD[[l.name for l in _DEEPLAB_HEAD].index(missing[0])].in_features}"
-                         f"-channel conv); decoder 'deeplab' loads only the DeepLabV3+ MobileNetV2 files")
+        raise FsjaxError(f"{path}: has no DeepLabV3+ head {missing[0].name} (a conv of "
+                         f"{missing[0].in_features} input channels); decoder 'deeplab' loads only "
+                         f"the DeepLabV3+ MobileNetV2 files")
     return backbone + [found[layer.name] for layer in _DEEPLAB_HEAD]
 
 

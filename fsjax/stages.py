@@ -53,7 +53,7 @@ def stages(config: ModelConfig, kernels: Any = None) -> list[Stage]:
 
     out = [stage(("backbone", "stem"), ("image",), "x", _module(unit(wide(32), 3, 2)))]
     if config.decoder == "deeplab":
-        return out + _deeplab_stages(config, kernels, stage)
+        return out + _deeplab_stages(config, kernels, conv, stage)
     blocks = model.block_settings(model.FEATURE_BLOCKS, config.width, config.blocks_per_stage)
     for i, (expansion, filters, stride) in enumerate(blocks):
         block = model.InvertedResidual(expansion, filters, stride, config, kernels)
@@ -88,7 +88,7 @@ def stages(config: ModelConfig, kernels: Any = None) -> list[Stage]:
     return out
 
 
-def _deeplab_stages(config: ModelConfig, kernels, stage) -> list[Stage]:
+def _deeplab_stages(config: ModelConfig, kernels, conv, stage) -> list[Stage]:
     """After the stem, decoder "deeplab"'s stages: each backbone block (the tapped one outputs
     the stride-4 features too, as ``("x", "low")``), the whole DeepLabV3+ head, the classifier and
     the resize to the input size."""
@@ -101,8 +101,7 @@ def _deeplab_stages(config: ModelConfig, kernels, stage) -> list[Stage]:
                          _module(block)))
     head = model.DeepLabHead(config, kernels)
     out.append(stage(("head",), ("x", "low"), "x", lambda variables, x, low: head.apply(variables, x, low)))
-    dtype = jnp.bfloat16 if config.dtype == "bfloat16" else jnp.float32
-    out.append(stage(("classifier",), ("x",), "x", _module(model.Conv(2, 1, kernels=kernels, dtype=dtype))))
+    out.append(stage(("classifier",), ("x",), "x", _module(conv(2, 1))))
     size = config.size
     out.append(Stage("resize_logits", (), ("x",), "x", lambda variables, x: ops.resize_asymmetric(
         x, size, size).astype(jnp.float32)))
