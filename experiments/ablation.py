@@ -78,7 +78,7 @@ def train_variant(model_config, train_config, train_set, pretrained, description
     from fsjax.data.batches import prepare, random_batches
     from fsjax import pretrained as pretrained_lib
 
-    images, labels = prepare(train_set, model_config.size)
+    images, labels = prepare(train_set, model_config.size, model_config.keep)
     initial = model.init_variables(model_config, jax.random.PRNGKey(train_config.seed))
     if pretrained:
         initial = pretrained_lib.load_into(initial, pretrained)

@@ -92,6 +92,9 @@ def model_mask_fn(checkpoint: Path):
     from fsjax.model import FreespaceNet, freespace_map
 
     config, variables, meta = checkpoint_lib.load_for_inference(Path(checkpoint))
+    if config.keep != preprocess.DEFAULT_KEEP:  # the grids and overlays are drawn on that crop
+        raise SystemExit(f"figures: {checkpoint} sees {config.keep:g} of the rows; the figures "
+                         f"are drawn for models of the paper's 2/3 crop")
     model = FreespaceNet(config)
 
     @jax.jit

@@ -41,7 +41,7 @@ def free_margin(model, variables, frames):
     crop (what :func:`fsjax.preprocess.logits_to_frame` thresholds at 0)."""
     logits = tta.frame_logits(model, variables, frames)
     height, width = frames.shape[1:3]
-    top = preprocess.crop_top(height, preprocess.DEFAULT_KEEP)
+    top = preprocess.crop_top(height, model.config.keep)
     margin = jax.image.resize(logits[..., 1] - logits[..., 0],
                               (logits.shape[0], height - top, width), method="linear")
     return jnp.pad(margin, ((0, 0), (top, 0), (0, 0)), constant_values=-jnp.inf)

@@ -34,6 +34,14 @@ positive_float = _flag_type(checks.parse_positive)
 positive_float.__name__ = "positive number"
 
 
+def row_share(text: str) -> float:
+    """``--crop-keep``: a number in (0, 1]."""
+    value = positive_float(text)
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"must be a share of the rows in (0, 1], got {text}")
+    return value
+
+
 def model_size(text: str) -> int:
     """``--size``: a multiple of 16, at least 32."""
     value = positive_int(text)

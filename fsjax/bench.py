@@ -168,7 +168,7 @@ def bench_border(config: ModelConfig, batch: int, repeats: int, method: str = "p
     @jax.jit
     def border_and_project(free):
         found = border.border_points(free, method, n_points)
-        return geometry.model_pixels_to_ground(found.uv, found.valid, camera, size)
+        return geometry.model_pixels_to_ground(found.uv, found.valid, camera, size, config.keep)
 
     timing = time_fn(lambda: border_and_project(free), repeats)
     return _row("border+projection", config, batch, timing, method=method, n_points=n_points,

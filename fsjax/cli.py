@@ -15,7 +15,7 @@ from pathlib import Path
 
 from fsjax import collector
 from fsjax.argtypes import (add_old_spelling, integer_at_least, model_size, non_negative_int,
-                            positive_float, positive_int)
+                            positive_float, positive_int, row_share)
 from fsjax.config import DECODERS, DTYPES, FEATURE_UPSAMPLES
 from fsjax.errors import FsjaxError
 from fsjax.runtime import add_runtime_arguments
@@ -28,6 +28,8 @@ def _model_config_from_args(args, size: int, recipe: str | None = None):
     from fsjax import recipes
     from fsjax.config import ModelConfig
     fields = recipes.model_fields(recipe, decoder=args.decoder, feature_upsample=args.feature_upsample)
+    if args.crop_keep is not None:
+        fields["keep"] = args.crop_keep
     return ModelConfig(size=size, aux=not args.no_aux and fields.get("decoder") != "deeplab",
                        pyramid=not args.no_pyramid, dtype=args.dtype,
                        relu6_as_relu=args.relu6_as_relu, width=args.width,
@@ -47,6 +49,8 @@ def _train_model_config(args):
         return config
     fields = {field: getattr(saved, field) for field in recipes.MODEL_FIELDS
               if getattr(args, field) is None}
+    if args.crop_keep is None:
+        fields["keep"] = saved.keep
     if fields.get("decoder", config.decoder) == "deeplab":
         fields["aux"] = False  # the DeepLabV3+ network has no aux input
     return dataclasses.replace(config, **fields)
@@ -268,6 +272,10 @@ def _add_model_flags(parser: argparse.ArgumentParser, multiple_sizes: bool = Fal
                         help="features to stride 4: transposed (the paper's learned 8x8/4 "
                              "transposed conv) or bilinear (fixed) (default: train, the "
                              "recipe's (robust: bilinear, paper: transposed); else transposed)")
+    parser.add_argument("--crop-keep", type=row_share, metavar="SHARE",
+                        help="the share of each frame's rows the network sees, from the bottom: "
+                             "2/3 (the paper's crop, the default) or up to 1 (the whole frame); "
+                             "train: a run it continues keeps its own")
 
 
 def _add_global_flags(parser: argparse.ArgumentParser, after_command: bool) -> None:

@@ -15,6 +15,10 @@ import numpy as np
 from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 
+# The share of a frame's rows the network sees, from the bottom: the paper's 2/3 (the rest is
+# above the horizon of a driving camera). fsjax.preprocess.crop_top applies it.
+DEFAULT_KEEP = 2 / 3
+
 T = TypeVar("T")
 
 DTYPES = ("float32", "bfloat16")
@@ -90,6 +94,10 @@ class ModelConfig:
       feature_upsample: how the pyramid's features reach stride 4: "transposed" (the paper's
         learned 8x8/4 transposed convolution, 256 -> 256) or "bilinear" (fixed bilinear
         upsampling of each channel, no parameters).
+      keep: the share of the frame's rows the network sees, from the bottom, in (0, 1]: the
+        paper's 2/3, or 1.0, the whole frame (a scene parser's context, e.g. the walls that
+        tell a floor from a table top). Training, inference, evaluation and the camera
+        geometry all crop by it; rows above the crop are never free.
     """
 
     size: int = 224
@@ -101,6 +109,7 @@ class ModelConfig:
     blocks_per_stage: int = 0
     decoder: str = "paper"
     feature_upsample: str = "transposed"
+    keep: float = DEFAULT_KEEP
 
     def __post_init__(self):
         if check_integer(self.size, "model config: field 'size'", 32) % 16:
@@ -109,6 +118,10 @@ class ModelConfig:
         if self.dtype not in DTYPES:
             raise FsjaxError(f"model config: field 'dtype' must be one of {', '.join(DTYPES)}, "
                              f"got {self.dtype!r}")
+        if isinstance(self.keep, bool) or not isinstance(self.keep, (int, float)) \
+                or not 0 < self.keep <= 1:
+            raise FsjaxError(f"model config: field 'keep' (the share of rows the network sees) "
+                             f"must be a number in (0, 1], got {self.keep!r}")
         if not 0 < self.width <= 4:
             raise FsjaxError(f"model config: field 'width' must be in (0, 4], got {self.width}")
         check_integer(self.blocks_per_stage, "model config: field 'blocks_per_stage' (0: all)", 0)

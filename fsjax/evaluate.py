@@ -93,7 +93,7 @@ def make_predict_fn(model: FreespaceNet, network: Callable | None = None,
     @jax.jit
     def predict(variables, frames):
         logits = tta_lib.frame_logits(model, variables, frames, tta, network=network)
-        return logits_to_frame(logits, frames.shape[1:3])
+        return logits_to_frame(logits, frames.shape[1:3], model.config.keep)
 
     return predict
 

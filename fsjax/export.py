@@ -167,7 +167,8 @@ def quantize_onnx(float_model: bytes, config: ModelConfig, frames, method: str =
                          f"got {method!r}")
 
     # one jitted call for all frames: eager, each frame paid for its ops' dispatch and compiles
-    images, auxes = jax.jit(preprocess.preprocess, static_argnums=1)(jnp.asarray(frames, jnp.uint8), config.size)
+    images, auxes = jax.jit(preprocess.preprocess, static_argnums=(1, 2))(
+        jnp.asarray(frames, jnp.uint8), config.size, config.keep)
     images, auxes = np.asarray(images, np.float32), np.asarray(auxes, np.float32)
     feeds = [{"image": images[i:i + 1], **({"aux": auxes[i:i + 1]} if config.aux else {})}
              for i in range(len(images))]

@@ -106,7 +106,7 @@ def run(options: InferOptions) -> dict:
 
     writers = InferWriters(out, kind, camera, model_config.size, pcd=options.pcd, bag=options.bag,
                            grid=options.grid, n_points=options.points,
-                           blur_scale=options.blur_scale)
+                           blur_scale=options.blur_scale, keep=model_config.keep)
     scan = None
     if options.border == "polar" and options.bag:  # polar rays mimic a LIDAR: also a LaserScan
         scan = jax.jit(jax.vmap(writers.scan_fn))

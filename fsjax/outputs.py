@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from fsjax import grid as grid_lib, pointcloud, visualize
+from fsjax.config import DEFAULT_KEEP
 from fsjax.errors import FsjaxError
 from fsjax.pointcloud import blur_weight
 from fsjax.ros import messages
@@ -29,15 +30,16 @@ class InferWriters:
     Args:
       out: output folder (exists).
       kind: the input kind of fsjax.frames.open_frames ("image", "folder", "video", "camera").
-      camera: the frames' camera; model_size: the network's S.
+      camera: the frames' camera; model_size: the network's S; keep: the share of the rows
+        it sees (``ModelConfig.keep``).
       pcd, bag, grid: write pcd/<frame>.pcd, points_bag/, grid.{png,npy,yaml}.
       n_points: border points per frame (LaserScan rays); blur_scale: intensity scale.
     """
 
     def __init__(self, out: Path, kind: str, camera, model_size: int, *, pcd: bool = False,
                  bag: bool = False, grid: bool = False, n_points: int = 64,
-                 blur_scale: float = 1.0):
-        self.out, self.camera, self.size = out, camera, model_size
+                 blur_scale: float = 1.0, keep: float = DEFAULT_KEEP):
+        self.out, self.camera, self.size, self.keep = out, camera, model_size, keep
         self.blur_scale = blur_scale
         self.as_video = kind in ("video", "camera")
         self.video = None
@@ -50,15 +52,15 @@ class InferWriters:
         if grid:  # fused over frames in base_link: infer has no odometry (a still camera)
             self.grid_spec = grid_lib.GridSpec.ahead_of(camera)
             self.logodds = grid_lib.empty_grid(self.grid_spec)
-            self.grid_step = grid_lib.make_grid_step(camera, model_size, self.grid_spec)
+            self.grid_step = grid_lib.make_grid_step(camera, model_size, self.grid_spec, keep)
         self.bag = self.scan = self.scan_fn = None
         if bag:
             self.bag = messages.BagWriter(out / BAG_NAME, frame_id=camera.frame_id)
             self.bag.__enter__()
             # LaserScan rays over the ground the camera sees (messages.scan_view); polar only.
-            view, self.scan_fn = messages.make_camera_scan(camera, model_size, n_points)
+            view, self.scan_fn = messages.make_camera_scan(camera, model_size, n_points, keep)
             self.scan = (view.angle_min, view.angle_max, n_points)
-        self.birdseye = visualize.BirdsEye.for_camera(camera, model_size)
+        self.birdseye = visualize.BirdsEye.for_camera(camera, model_size, keep)
         self.sheet = []   # (overlay, its own bird's-eye plot) of the first SHEET_FRAMES frames
         self.counts = {"frames": 0, "points": 0}
 
@@ -71,9 +73,11 @@ class InferWriters:
 
     def _overlay(self, frame, result, index):
         image = visualize.overlay(frame.image, result.margin[index], result.uv[index],
-                                  result.border_valid[index], result.hit[index], size=self.size)
+                                  result.border_valid[index], result.hit[index], self.keep,
+                                  size=self.size)
         if len(self.sheet) < SHEET_FRAMES:
-            plot = visualize.BirdsEye.for_camera(self.camera, self.size, size_px=max(64, image.shape[0]))
+            plot = visualize.BirdsEye.for_camera(self.camera, self.size, self.keep,
+                                                 size_px=max(64, image.shape[0]))
             plot.add(result.points[index], result.point_valid[index])
             self.sheet.append((image, plot.image()))
         if not self.as_video:

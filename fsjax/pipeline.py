@@ -80,7 +80,7 @@ def _check_options(method: str, n_points: int, blur_scale: float) -> None:
 
 
 def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_points: int,
-            blur_scale: float, keep: float, frames_undistorted: bool,
+            blur_scale: float, frames_undistorted: bool,
             max_range_px: float | None, apply: Callable | None = None,
             tta: str = "none") -> tuple[Callable, Callable]:
     """The pipeline's two stages: ``network(variables, frames (B,H,W,3)) -> margin (B,S,S)``
@@ -88,7 +88,7 @@ def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_poin
     _check_options(method, n_points, blur_scale)
     tta_lib.check_tta(tta)
     model = FreespaceNet(model_config)
-    size = model_config.size
+    size, keep = model_config.size, model_config.keep
 
     def network(variables, frames):
         if frames.ndim != 4 or frames.shape[-1] != 3:
@@ -97,7 +97,7 @@ def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_poin
             raise FsjaxError(f"pipeline: frames are {frames.shape[2]}x{frames.shape[1]} but the "
                              f"camera is calibrated for {camera.width}x{camera.height}; use "
                              f"CameraConfig.scaled_to")
-        logits = tta_lib.frame_logits(model, variables, frames.astype(jnp.uint8), tta, keep, apply)
+        logits = tta_lib.frame_logits(model, variables, frames.astype(jnp.uint8), tta, apply)
         return preprocess.free_margin(logits)
 
     def navigate(margin, frame) -> PipelineOutput:
@@ -115,7 +115,7 @@ def _stages(model_config: ModelConfig, camera: CameraConfig, method: str, n_poin
 
 def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
-                  keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
+                  frames_undistorted: bool = True,
                   max_range_px: float | None = None, network: Callable | None = None,
                   tta: str = "none") -> Callable:
     """The single-frame pipeline ``(variables, frame (H, W, 3) uint8) -> PipelineOutput``.
@@ -124,12 +124,11 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
     :func:`make_pipeline`, which runs the network once on the whole batch.
 
     Args:
-      model_config: the network (its ``size`` is S).
+      model_config: the network (its ``size`` is S; it sees its ``keep`` of the rows).
       camera: calibration and mounting; width x height must be the frames' size.
       method: "polar" (the paper's choice), "vertical" or "contour".
       n_points: border points per frame.
       blur_scale: intensity = blur factor * blur_scale.
-      keep: fraction of rows the model sees, from the bottom (the paper: 2/3).
       frames_undistorted: True when frames were undistorted (same K) before this function or
         the camera has no distortion; False to undistort the border pixels here.
       max_range_px: polar/vertical no-return range in model pixels (see fsjax.border).
@@ -138,7 +137,7 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
         runs it on another runtime or precision, the rest of the pipeline unchanged).
       tta: "none" or "flip" (average with the mirrored frame, :mod:`fsjax.tta`; 2x the network).
     """
-    network, navigate = _stages(model_config, camera, method, n_points, blur_scale, keep,
+    network, navigate = _stages(model_config, camera, method, n_points, blur_scale,
                                 frames_undistorted, max_range_px, network, tta)
 
     def frame_fn(variables, frame) -> PipelineOutput:
@@ -151,7 +150,7 @@ def make_frame_fn(model_config: ModelConfig, camera: CameraConfig, method: str =
 
 def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str = "polar",
                   n_points: int = DEFAULT_POINTS, blur_scale: float = 1.0,
-                  keep: float = preprocess.DEFAULT_KEEP, frames_undistorted: bool = True,
+                  frames_undistorted: bool = True,
                   max_range_px: float | None = None, network: Callable | None = None,
                   tta: str = "none") -> Callable:
     """The batched pipeline, jitted: ``(variables, frames (B, H, W, 3) uint8) -> PipelineOutput``
@@ -163,7 +162,7 @@ def make_pipeline(model_config: ModelConfig, camera: CameraConfig, method: str =
     ``vmap``-ed per frame. Each frame's result does not depend on the others in its batch. The
     returned function has ``.lower`` for ahead-of-time compilation.
     """
-    network, navigate = _stages(model_config, camera, method, n_points, blur_scale, keep,
+    network, navigate = _stages(model_config, camera, method, n_points, blur_scale,
                                 frames_undistorted, max_range_px, network, tta)
     return jax.jit(lambda variables, frames: jax.vmap(navigate)(network(variables, frames), frames))
 

@@ -26,12 +26,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fsjax.config import check_camera_matrix, opencv_distortion
+from fsjax.config import DEFAULT_KEEP, check_camera_matrix, opencv_distortion
 from fsjax.checks import check_integer
 from fsjax.errors import FsjaxError
 
 DEFAULT_SIZE = 224
-DEFAULT_KEEP = 2 / 3
 
 # cv2.cvtColor(RGB2GRAY) on uint8 in OpenCV 5: (9798 R + 19235 G + 3735 B + 2^14) >> 15, i.e.
 # the 0.299/0.587/0.114 weights in 15-bit fixed point, rounded (OpenCV 4 used 14 bits and can

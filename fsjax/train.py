@@ -664,7 +664,7 @@ def train_and_evaluate(data: str, out_dir: Path, model_config: ModelConfig,
             if val_data:
                 raise
             _warn(f"no validation set ({error}); training without validation")
-    images, labels = prepare(train_set, model_config.size)
+    images, labels = prepare(train_set, model_config.size, model_config.keep)
 
     initial = None
     if not resuming:

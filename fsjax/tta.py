@@ -25,8 +25,9 @@ def check_tta(tta: str) -> str:
 
 
 def frame_logits(model, variables, frames: jax.Array, tta: str = "none",
-                 keep: float = preprocess.DEFAULT_KEEP, network=None) -> jax.Array:
-    """``(B, H, W, 3) uint8`` frames -> ``(B, S, S, 2)`` logits (log-probabilities with flip).
+                 network=None) -> jax.Array:
+    """``(B, H, W, 3) uint8`` frames -> ``(B, S, S, 2)`` logits (log-probabilities with flip)
+    of the bottom ``model.config.keep`` of each frame's rows.
 
     ``network`` ``(variables, image, aux) -> logits`` replaces ``model.apply`` (another
     runtime, :class:`fsjax.runtime.Predictor`)."""
@@ -34,7 +35,7 @@ def frame_logits(model, variables, frames: jax.Array, tta: str = "none",
     network = network or model.apply
 
     def logits_of(batch):
-        image, aux = preprocess.preprocess(batch, config.size, keep)
+        image, aux = preprocess.preprocess(batch, config.size, config.keep)
         return network(variables, image, aux if config.aux else None)
 
     if check_tta(tta) == "none":

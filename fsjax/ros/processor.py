@@ -102,7 +102,7 @@ class FrameProcessor:
         the camera compiled last; returns the compiled set."""
         if self.is_prepared(camera):
             return self.compiled
-        size = self.model_config.size
+        size, keep = self.model_config.size, self.model_config.keep
         # The weights stay an argument (not frozen in as fsjax infer does): XLA then does not
         # constant-fold them, which made compiling several times slower for the same output.
         run = pipeline.make_pipeline(self.model_config, camera, self.method, self.n_points,
@@ -112,7 +112,7 @@ class FrameProcessor:
         compiled_run = lambda frames: compiled(self.variables, frames)  # noqa: E731
         scan = view = None
         if self.method == "polar":
-            view, scan = messages.make_camera_scan(camera, size, self.n_points)
+            view, scan = messages.make_camera_scan(camera, size, self.n_points, keep)
             scan = jax.jit(scan)
         spec = self.fused_spec if self.fuse and self.fused_spec else \
             grid_lib.GridSpec.ahead_of(camera, self.grid_resolution_m)
@@ -120,10 +120,10 @@ class FrameProcessor:
         axis = transform[:2, 2]
         norm = float(np.hypot(*axis))
         self.compiled = Compiled(camera, compiled_run, pipeline.undistorter_for(camera), scan,
-                                 view, grid_lib.make_grid_step(camera, size, spec), spec,
+                                 view, grid_lib.make_grid_step(camera, size, spec, keep), spec,
                                  axis / norm if norm > 1e-3 else np.zeros(2), transform[:2, 3],
                                  jax.jit(lambda margin: preprocess.to_frame(
-                                     margin, (camera.height, camera.width))))
+                                     margin, (camera.height, camera.width), keep)))
         self.compiles += 1
         # Warm up the host-side jits too, so the first real frame is not the slow one.
         out = self._outputs(np.zeros((camera.height, camera.width, 3), np.uint8), np.zeros(3))[0]
@@ -195,6 +195,6 @@ class FrameProcessor:
                                                    self.thresholds)))
         if self.overlay:
             picture = visualize.overlay(frame, out.margin, out.uv, out.border_valid, out.hit,
-                                        size=self.model_config.size)
+                                        self.model_config.keep, size=self.model_config.size)
             msgs.append(("overlay", messages.image_message(picture, stamp_ns, image_frame_id)))
         return Result(msgs, int(valid.sum()), dropped, pipeline_s)
