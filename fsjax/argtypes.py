@@ -32,14 +32,8 @@ positive_int = integer_at_least(1)
 non_negative_int = integer_at_least(0)
 positive_float = _flag_type(checks.parse_positive)
 positive_float.__name__ = "positive number"
-
-
-def row_share(text: str) -> float:
-    """``--crop-keep``: a number in (0, 1]."""
-    value = positive_float(text)
-    if value > 1:
-        raise argparse.ArgumentTypeError(f"must be a share of the rows in (0, 1], got {text}")
-    return value
+row_share = _flag_type(checks.parse_share)  # --crop-keep
+row_share.__name__ = checks.SHARE_RULE
 
 
 def model_size(text: str) -> int:

@@ -64,6 +64,31 @@ def parse_positive(text: str, subject: str) -> float:
     return value
 
 
+SHARE_RULE = "a share in (0, 1]"
+
+
+def _share(value: float) -> bool:
+    return 0 < value <= 1
+
+
+def check_share(value, subject: str) -> float:
+    """``value`` as a ``float`` in (0, 1] (not a bool): a share of which some is kept."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not _share(value):
+        raise _fail(subject, SHARE_RULE, value)
+    return float(value)
+
+
+def parse_share(text: str, subject: str) -> float:
+    """``text`` (a flag's string) as a ``float`` in (0, 1]."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        value = None
+    if value is None or not _share(value):
+        raise _fail(subject, SHARE_RULE, text)
+    return value
+
+
 def parse_fraction(text: str, subject: str) -> float:
     """``text`` (an option's string) as a ``float`` from 0 to 1."""
     try:

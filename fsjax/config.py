@@ -12,7 +12,7 @@ from typing import Any, Mapping, TypeVar
 
 import numpy as np
 
-from fsjax.checks import check_integer
+from fsjax.checks import check_integer, check_share
 from fsjax.errors import FsjaxError
 
 # The share of a frame's rows the network sees, from the bottom: the paper's 2/3 (the rest is
@@ -118,10 +118,7 @@ class ModelConfig:
         if self.dtype not in DTYPES:
             raise FsjaxError(f"model config: field 'dtype' must be one of {', '.join(DTYPES)}, "
                              f"got {self.dtype!r}")
-        if isinstance(self.keep, bool) or not isinstance(self.keep, (int, float)) \
-                or not 0 < self.keep <= 1:
-            raise FsjaxError(f"model config: field 'keep' (the share of rows the network sees) "
-                             f"must be a number in (0, 1], got {self.keep!r}")
+        check_share(self.keep, "model config: field 'keep' (the share of rows the network sees)")
         if not 0 < self.width <= 4:
             raise FsjaxError(f"model config: field 'width' must be in (0, 4], got {self.width}")
         check_integer(self.blocks_per_stage, "model config: field 'blocks_per_stage' (0: all)", 0)
