@@ -277,3 +277,25 @@ def test_teacher_dropoffs_scores_a_model_as_fsjax_eval_does(random_run, capsys):
     plain = evaluate.evaluate_checkpoint(random_run, spec, "test")
     assert line.startswith(f"model {random_run}: IoU free {plain['iou_free']:.3f}  "
                            f"false free {plain['false_free']:.3f}  false free on drop-offs"), line
+
+
+def test_average_weights_writes_the_mean_of_the_runs(tmp_path, capsys):
+    from fsjax.checkpoint import load_for_inference
+    from fsjax.config import ModelConfig
+
+    average = load("average_weights")
+    config = ModelConfig(size=32, width=0.25, blocks_per_stage=1, aux=False, pyramid=False)
+    trees = [random_variables(config, seed=s, stats_noise=0.1) for s in (0, 1)]
+    runs = [write_checkpoint(tmp_path / f"run{s}", config, v) for s, v in enumerate(trees)]
+    assert average.main([str(tmp_path / "mean"), *map(str, runs)]) == 0
+    saved_config, saved, _ = load_for_inference(tmp_path / "mean")
+    assert saved_config == config
+    import jax
+    for got, a, b in zip(*(jax.tree_util.tree_leaves(t) for t in (saved, *trees))):
+        np.testing.assert_allclose(got, (np.asarray(a) + np.asarray(b)) / 2, rtol=1e-6, atol=1e-7)
+    other = write_checkpoint(tmp_path / "wide", dataclasses.replace(config, width=0.5),
+                             random_variables(dataclasses.replace(config, width=0.5)))
+    with pytest.raises(SystemExit) as exit_info:
+        average.main([str(tmp_path / "refused"), str(runs[0]), str(other)])
+    assert exit_info.value.code == 2 and "model config differs" in capsys.readouterr().err
+    assert not (tmp_path / "refused").exists()
