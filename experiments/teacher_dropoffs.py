@@ -5,7 +5,8 @@ a hole is not free though it looks like floor::
     python experiments/teacher_dropoffs.py --data "synthetic:?seed=0&n=32" \\
         --model ../shared/assets/deeplabv3_mnv2_ade20k_int8.tflite
 
-Prints, for each ``min_confidence`` (and each ``--decide`` rule of the spec): the share of pixels the teacher labels (the rest it
+Prints, for each ``min_confidence`` (and each ``--decide`` rule and ``--tta`` mode of the
+spec): the share of pixels the teacher labels (the rest it
 ignores), its freespace IoU and false-free rate (obstacle pixels labelled free) on those, and
 the false-free rate on drop-off pixels: those whose first hit is a lower tread or a pit's
 bottom (a ledge's or stair's lower floor, a hole; :mod:`fsjax.data.synthetic`), and a pit's
@@ -87,6 +88,9 @@ def main(argv=None) -> None:
                         help="teacher labellings to score (none: models only)")
     parser.add_argument("--decide", nargs="+", default=["class"], choices=("class", "label"),
                         help="the teacher's decision rules to score (the spec's 'decide')")
+    parser.add_argument("--tta", nargs="+", default=["none"], choices=("none", "flip"),
+                        help="the teacher's test-time augmentations to score (the spec's 'tta'; "
+                             "flip needs --decide label)")
     parser.add_argument("--checkpoint", action="append", default=[],
                         help="a trained run (or checkpoint) to score too; repeatable")
     args = parser.parse_args(argv)
@@ -99,12 +103,15 @@ def main(argv=None) -> None:
     print(f"{args.data} [{args.split}]: {len(truth)} frames; drop-off pixels "
           f"{dropoff.mean():.2%}, in {int(dropoff.any(axis=(1, 2)).sum())} frames; "
           f"teacher {Path(args.model).name}, free={args.free}")
-    for decide, threshold in ((d, t) for d in args.decide for t in args.min_confidence):
+    labellings = [(d, t, a) for d in args.decide for t in args.min_confidence for a in args.tta
+                  if a == "none" or d == "label"]
+    for decide, threshold, tta in labellings:
         teacher = load_dataset(f"teacher:{args.data}?model={args.model}&free={args.free}"
-                               f"&min_confidence={threshold:g}&decide={decide}", args.split)
+                               f"&min_confidence={threshold:g}&decide={decide}&tta={tta}",
+                               args.split)
         assert teacher.names == truth.names
         result = scores(truth.labels, teacher.labels, dropoff)
-        print(f"decide={decide} min_confidence={threshold:g}: labelled {result['labelled']:.3f}  "
+        print(f"decide={decide} tta={tta} min_confidence={threshold:g}: labelled {result['labelled']:.3f}  "
               f"IoU free {result['iou_free']:.3f}  false free {result['false_free']:.3f}"
               f"{dropoff_text(result)}")
     if args.checkpoint:

@@ -133,6 +133,20 @@ def test_decide_label_on_the_real_model_is_cached_apart_and_follows_the_probabil
     assert changed > 0  # the two decisions differ somewhere on these frames
 
 
+def test_tta_flip_gives_a_frame_and_its_mirror_mirrored_labels(assets_dir, frame_dir, cache,
+                                                               litert):
+    # frame_dir's second frame is the first one mirrored left-right.
+    spec = (f"teacher:{frame_dir}?model={assets_dir / INT8}&free=floor&val=0&min_confidence=0.6"
+            f"&decide=label")
+    plain = load_dataset(spec, "train").labels
+    flipped = load_dataset(spec + "&tta=flip", "train")
+    assert flipped.source.endswith("&decide=label&tta=flip [train]")
+    assert len({p.parent for p in (cache / "teacher").rglob("*.png")}) == 2
+    assert (plain[1] != plain[0][:, ::-1]).any()  # one pass is not mirror-symmetric
+    np.testing.assert_array_equal(flipped.labels[1], flipped.labels[0][:, ::-1])
+    assert (flipped.labels[0] != plain[0]).any()
+
+
 def test_label_probabilities_sum_the_softmax_over_each_labels_classes():
     table = np.array([OBSTACLE, FREE, FREE, IGNORE], np.uint8)
     logits = np.log(np.array([[0.1, 0.2, 0.3, 0.4], [0.25, 0.25, 0.25, 0.25]], np.float32)) + 3.0
@@ -247,6 +261,9 @@ def test_the_built_in_class_names_are_the_label_file(assets_dir):
                                 r"'free'$"),
     ("model=MODEL&decide=vote", r"^teacher: option 'decide' must be one of class, label, got "
                                 r"'vote'$"),
+    ("model=MODEL&tta=scale", r"^teacher: option 'tta' must be one of none, flip, got 'scale'$"),
+    ("model=MODEL&tta=flip", r"^teacher: option 'tta=flip' averages the labels' probabilities "
+                             r"and needs decide=label$"),
     ("free=floor", r"^teacher: needs option 'model=PATH\.tflite'"),
     ("model=MODEL&n=5", r"^teacher: unknown option\(s\) n; known: model,"),
 ])

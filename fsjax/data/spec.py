@@ -19,7 +19,7 @@
   walls and furniture in patches of the photographs in DIR (:mod:`fsjax.data.synthetic.photos`),
   the floor in half the scenes, or in a share ``photo_floor=P`` of them (0: walls and furniture
   only).
-* ``teacher:FRAMES?model=PATH.tflite&free=floor,rug&ignore=NAMES&min_confidence=0.6&unsure=ignore&decide=class&val=0.1``
+* ``teacher:FRAMES?model=PATH.tflite&free=floor,rug&ignore=NAMES&min_confidence=0.6&unsure=ignore&decide=class&tta=none&val=0.1``
   - frames without masks (a folder of images, a video file, or another spec's frames:
   ``teacher:camvid:PATH?model=...``) labelled by a scene-parsing network
   (:mod:`fsjax.data.teacher`). Its options follow the last ``?``, after the wrapped spec's own:
@@ -148,7 +148,8 @@ def _teacher(location: str, options: Mapping[str, str], split: str) -> Dataset:
     from fsjax.data.teacher import load_teacher
     from fsjax.data.teacher.classes import DEFAULT_FREE, DEFAULT_IGNORE
 
-    known = ("model", "free", "ignore", "min_confidence", "unsure", "decide", "val", "labels")
+    known = ("model", "free", "ignore", "min_confidence", "unsure", "decide", "tta", "val",
+             "labels")
     unknown = sorted(set(options) - set(known))
     if unknown:
         raise FsjaxError(f"teacher: unknown option(s) {', '.join(unknown)}; known: "
@@ -169,7 +170,7 @@ def _teacher(location: str, options: Mapping[str, str], split: str) -> Dataset:
                         names("free", DEFAULT_FREE), names("ignore", DEFAULT_IGNORE),
                         fractions.get("min_confidence"), fractions.get("val"),
                         options.get("labels"), options.get("unsure", "ignore"),
-                        options.get("decide", "class"))
+                        options.get("decide", "class"), options.get("tta", "none"))
 
 
 def _mix(location: str, split: str) -> Dataset:
@@ -199,7 +200,8 @@ SCHEMES: dict[str, Scheme] = {
     "nyu": Scheme(_nyu, "nyu:PATH[?floor_mat=1&min_floor=0.05&n=50&unlabelled=ignore]"),
     "synthetic": Scheme(_synthetic, "synthetic[:?seed=S&n=N&width=W&height=H&blur=1&photos=DIR]"),
     "teacher": Scheme(_teacher, "teacher:FRAMES?model=M.tflite[&free=floor,rug&ignore=C"
-                                "&min_confidence=0.6&unsure=ignore&decide=class&val=0.1]",
+                                "&min_confidence=0.6&unsure=ignore&decide=class&tta=none"
+                                "&val=0.1]",
                       wraps=True),
     "mix": Scheme(lambda location, options, split: _mix(location, split), "mix:SPEC|SPEC[|...]",
                   whole=True),

@@ -3,7 +3,7 @@ ignored, so fsjax trains on a robot's own video without a drawn mask.
 
 The spec (``teacher`` in :mod:`fsjax.data.spec`)::
 
-    teacher:FRAMES?model=PATH.tflite[&free=floor,rug&ignore=NAMES&min_confidence=0.6&unsure=ignore&decide=class&val=0.1]
+    teacher:FRAMES?model=PATH.tflite[&free=floor,rug&ignore=NAMES&min_confidence=0.6&unsure=ignore&decide=class&tta=none&val=0.1]
 
 * ``FRAMES``: a folder of images (sorted by name), a video file, or another dataset spec
   (``camvid:DIR``, ``nyu:DIR``, ``folder:DIR``, ``synthetic:?...``), whose frames are used and
@@ -25,6 +25,9 @@ The spec (``teacher`` in :mod:`fsjax.data.spec`)::
   most probable (softmax summed over the classes of each label). They differ where, say,
   ``floor`` is the top class at 40 % but the obstacle classes sum to 60 %: ``label`` calls it
   obstacle. It needs a file that keeps its logits.
+* ``tta``: ``none`` (the default) or ``flip``: the labels' probabilities of the frame and of its
+  mirror image (mirrored back) averaged before the decision, so a frame and its mirror get
+  mirrored labels; two passes of the network a frame. It needs ``decide=label``.
 * ``unsure``: what such a pixel becomes: ``ignore`` (the default: the student learns nothing
   there) or ``obstacle`` (free only where the teacher is sure: the safe side for a robot).
 * Splits: a wrapped spec's own. A folder or video has none: *train* is its frames but the
@@ -52,6 +55,7 @@ from fsjax.data.teacher.classes import (ADE20K_32, DECISIONS, DEFAULT_DECIDE, DE
                                         DEFAULT_IGNORE, DEFAULT_MIN_CONFIDENCE, class_table,
                                         label_probabilities, read_class_names, teacher_labels)
 from fsjax.errors import FsjaxError
+from fsjax.tta import TTA_MODES
 
 DEFAULT_VAL = 0.1
 UNSURE = {"ignore": IGNORE, "obstacle": OBSTACLE}  # option 'unsure': the label it gives
@@ -60,7 +64,8 @@ UNSURE = {"ignore": IGNORE, "obstacle": OBSTACLE}  # option 'unsure': the label 
 def load_teacher(frames: str, split: str, model: str, free: Sequence[str] = DEFAULT_FREE,
                  ignore: Sequence[str] = DEFAULT_IGNORE, min_confidence: Optional[float] = None,
                  val: Optional[float] = None, labels: Optional[str] = None,
-                 unsure: str = "ignore", decide: str = DEFAULT_DECIDE) -> Dataset:
+                 unsure: str = "ignore", decide: str = DEFAULT_DECIDE,
+                 tta: str = "none") -> Dataset:
     """One split of ``frames`` labelled by the teacher ``model`` (module docstring).
 
     Args:
@@ -73,6 +78,7 @@ def load_teacher(frames: str, split: str, model: str, free: Sequence[str] = DEFA
       labels: a class-name file; None: :data:`ADE20K_32`.
       unsure: ``ignore`` or ``obstacle``, the label of a pixel below ``min_confidence``.
       decide: ``class`` or ``label`` (module docstring).
+      tta: ``none`` or ``flip`` (module docstring).
 
     Raises:
       FsjaxError: one line naming the option and the problem (model file, class, share,
@@ -93,6 +99,12 @@ def load_teacher(frames: str, split: str, model: str, free: Sequence[str] = DEFA
     if decide not in DECISIONS:
         raise FsjaxError(f"teacher: option 'decide' must be one of {', '.join(DECISIONS)}, got "
                          f"{decide!r}")
+    if tta not in TTA_MODES:
+        raise FsjaxError(f"teacher: option 'tta' must be one of {', '.join(TTA_MODES)}, got "
+                         f"{tta!r}")
+    if tta != "none" and decide != "label":
+        raise FsjaxError(f"teacher: option 'tta={tta}' averages the labels' probabilities and "
+                         f"needs decide=label")
     if decide == "label" and model_file.graph.logits is None:
         raise FsjaxError(f"teacher: option 'decide=label': {model!r} keeps no logits to read "
                          f"the labels' probabilities from; use decide=class")
@@ -102,21 +114,22 @@ def load_teacher(frames: str, split: str, model: str, free: Sequence[str] = DEFA
         raise FsjaxError(f"teacher: option 'min_confidence': {model!r} keeps no logits to "
                          f"read a confidence from; set min_confidence=0")
     images, frame_names = split_frames(frames, split, val)
-    label_maps = label_frames(images, model_file, table, min_confidence, unsure, decide)
+    label_maps = label_frames(images, model_file, table, min_confidence, unsure, decide, tta)
     options = f"model={model_file.path}&free={','.join(free)}"
     options += f"&ignore={','.join(ignore)}" if ignore else ""
     options += f"&min_confidence={min_confidence:g}"
     options += f"&unsure={unsure}" if unsure != "ignore" else ""
     options += f"&decide={decide}" if decide != DEFAULT_DECIDE else ""
+    options += f"&tta={tta}" if tta != "none" else ""
     return Dataset(images, label_maps, frame_names, f"teacher:{frames}?{options} [{split}]")
 
 
 def label_frames(frames: np.ndarray, model: network.ModelFile, table: np.ndarray,
                  min_confidence: float, unsure: str = "ignore",
-                 decide: str = DEFAULT_DECIDE) -> np.ndarray:
+                 decide: str = DEFAULT_DECIDE, tta: str = "none") -> np.ndarray:
     """``(N, H, W) uint8`` teacher labels of ``(N, H, W, 3) uint8`` frames, read-only: from the
     disk cache, the rest labelled now (the interpreter is only built when one is missing)."""
-    folder = cache.labelling_folder(model.sha256, table, min_confidence, unsure, decide)
+    folder = cache.labelling_folder(model.sha256, table, min_confidence, unsure, decide, tta)
     keys = [cache.frame_key(frame) for frame in frames]
     size = frames.shape[1:3]
     out = np.empty(frames.shape[:3], np.uint8)
@@ -131,7 +144,7 @@ def label_frames(frames: np.ndarray, model: network.ModelFile, table: np.ndarray
         teacher = network.open_teacher(model)
         for i in tqdm(missing, desc="teacher labelling", unit="frame", disable=None,
                       leave=False):
-            out[i] = label_frame(teacher, frames[i], table, min_confidence, unsure, decide)
+            out[i] = label_frame(teacher, frames[i], table, min_confidence, unsure, decide, tta)
             cache.save(folder, keys[i], out[i])
     out.setflags(write=False)
     return out
@@ -139,12 +152,16 @@ def label_frames(frames: np.ndarray, model: network.ModelFile, table: np.ndarray
 
 def label_frame(teacher: network.Teacher, frame: np.ndarray, table: np.ndarray,
                 min_confidence: float, unsure: str = "ignore",
-                decide: str = DEFAULT_DECIDE) -> np.ndarray:
+                decide: str = DEFAULT_DECIDE, tta: str = "none") -> np.ndarray:
     """``(H, W) uint8`` labels of one ``(H, W, 3) uint8`` frame."""
     classes, logits = teacher.predict(frame)
     probabilities = None
     if logits is not None and (min_confidence > 0 or decide == "label"):
         probabilities = teacher.to_frame(label_probabilities(logits, table), frame.shape[:2])
+        if tta == "flip":
+            _, mirrored = teacher.predict(np.ascontiguousarray(frame[:, ::-1]))
+            back = teacher.to_frame(label_probabilities(mirrored, table), frame.shape[:2])
+            probabilities = (probabilities + back[:, ::-1]) / 2
     return teacher_labels(classes if decide == "class" else None, probabilities, table,
                           min_confidence, UNSURE[unsure])
 

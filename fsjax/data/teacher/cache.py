@@ -2,9 +2,10 @@
 
 ``$FSJAX_CACHE/teacher/<labelling>/<frame>.png`` (the cache folder of
 :mod:`fsjax.data.decode`; ``FSJAX_CACHE=off`` turns it off): ``<labelling>`` hashes the model
-file's sha256, the class table, ``min_confidence``, ``unsure`` and ``decide``; ``<frame>`` hashes the frame's decoded
-pixels, so a frame is found again whatever file or video it came from. Each file is written
-as soon as its frame is labelled, so an interrupted run keeps what it did.
+file's sha256, the class table, ``min_confidence``, ``unsure``, ``decide`` and ``tta``;
+``<frame>`` hashes the frame's decoded pixels, so a frame is found again whatever file or video
+it came from. Each file is written as soon as its frame is labelled, so an interrupted run keeps
+what it did.
 """
 
 from __future__ import annotations
@@ -25,15 +26,17 @@ VERSION = 1  # bump when the same inputs would give other labels
 
 
 def labelling_folder(model_sha256: str, table: np.ndarray, min_confidence: float,
-                     unsure: str = "ignore", decide: str = "class") -> Optional[Path]:
+                     unsure: str = "ignore", decide: str = "class",
+                     tta: str = "none") -> Optional[Path]:
     """The folder of one labelling's entries, or None when the disk cache is off."""
     root = cache_dir()
     if root is None:
         return None
     key = [VERSION, model_sha256, table.tolist(), float(min_confidence)]
     # Options at their first value add nothing, so the keys written before them stay valid.
-    key += [unsure] if unsure != "ignore" or decide != "class" else []
-    key += [decide] if decide != "class" else []
+    key += [unsure] if unsure != "ignore" or decide != "class" or tta != "none" else []
+    key += [decide] if decide != "class" or tta != "none" else []
+    key += [tta] if tta != "none" else []
     text = json.dumps(key)
     return root / "teacher" / hashlib.sha256(text.encode()).hexdigest()[:32]
 
