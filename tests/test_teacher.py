@@ -10,7 +10,7 @@ import pytest
 from conftest import require_module
 from fsjax.data.dataset import FREE, IGNORE, OBSTACLE
 from fsjax.data.spec import SCHEMES, _location_and_query, load_dataset
-from fsjax.data.teacher import classes, network, split_frames
+from fsjax.data.teacher import classes, network, split_frames, views
 from fsjax.errors import FsjaxError
 
 INT8 = "deeplabv3_mnv2_ade20k_int8.tflite"
@@ -133,18 +133,47 @@ def test_decide_label_on_the_real_model_is_cached_apart_and_follows_the_probabil
     assert changed > 0  # the two decisions differ somewhere on these frames
 
 
-def test_tta_flip_gives_a_frame_and_its_mirror_mirrored_labels(assets_dir, frame_dir, cache,
-                                                               litert):
+@pytest.mark.parametrize("tta", ["flip", "squares"])
+def test_tta_gives_a_frame_and_its_mirror_mirrored_labels(assets_dir, frame_dir, cache, litert,
+                                                          tta):
     # frame_dir's second frame is the first one mirrored left-right.
     spec = (f"teacher:{frame_dir}?model={assets_dir / INT8}&free=floor&val=0&min_confidence=0.6"
             f"&decide=label")
     plain = load_dataset(spec, "train").labels
-    flipped = load_dataset(spec + "&tta=flip", "train")
-    assert flipped.source.endswith("&decide=label&tta=flip [train]")
+    averaged = load_dataset(spec + f"&tta={tta}", "train")
+    assert averaged.source.endswith(f"&decide=label&tta={tta} [train]")
     assert len({p.parent for p in (cache / "teacher").rglob("*.png")}) == 2
     assert (plain[1] != plain[0][:, ::-1]).any()  # one pass is not mirror-symmetric
-    np.testing.assert_array_equal(flipped.labels[1], flipped.labels[0][:, ::-1])
-    assert (flipped.labels[0] != plain[0]).any()
+    np.testing.assert_array_equal(averaged.labels[1], averaged.labels[0][:, ::-1])
+    assert (averaged.labels[0] != plain[0]).any()
+
+
+def test_tta_squares_adds_the_end_squares_views_to_flip(assets_dir, frame_dir, cache, litert):
+    spec = (f"teacher:{frame_dir}?model={assets_dir / INT8}&free=floor&val=0&min_confidence=0"
+            f"&decide=label")
+    flipped = load_dataset(spec + "&tta=flip", "train").labels
+    squared = load_dataset(spec + "&tta=squares", "train")
+    assert (squared.labels != flipped).any()
+    teacher = network.open_teacher(network.read_model(assets_dir / INT8))
+    table = classes.class_table(classes.ADE20K_32, ("floor",))
+    frame = squared.frames[0]
+    left = views.mirrored_probabilities(teacher, frame[:, :144], table)
+    right = views.mirrored_probabilities(teacher, frame[:, 48:], table)
+    whole = views.mirrored_probabilities(teacher, frame, table)
+    p = whole / 2  # columns 0-47 are in the left square only, 144-191 in the right one only
+    p[:, :48] += left[:, :48] / 2
+    p[:, 48:144] += (left[:, 48:] + right[:, :96]) / 4
+    p[:, 144:] += right[:, 96:] / 2
+    np.testing.assert_allclose(views.squares_probabilities(teacher, frame, table), p, atol=1e-6)
+    np.testing.assert_array_equal(squared.labels[0] == FREE, p[..., 1] > p[..., 0])
+
+
+def test_end_squares_of_wide_tall_and_square_frames():
+    assert views.end_squares((144, 192)) == [(slice(0, 144), slice(0, 144)),
+                                             (slice(0, 144), slice(48, 192))]
+    assert views.end_squares((300, 200)) == [(slice(0, 200), slice(0, 200)),
+                                             (slice(100, 300), slice(0, 200))]
+    assert views.end_squares((64, 64)) == [(slice(0, 64), slice(0, 64))]
 
 
 def test_label_probabilities_sum_the_softmax_over_each_labels_classes():
@@ -261,7 +290,8 @@ def test_the_built_in_class_names_are_the_label_file(assets_dir):
                                 r"'free'$"),
     ("model=MODEL&decide=vote", r"^teacher: option 'decide' must be one of class, label, got "
                                 r"'vote'$"),
-    ("model=MODEL&tta=scale", r"^teacher: option 'tta' must be one of none, flip, got 'scale'$"),
+    ("model=MODEL&tta=scale", r"^teacher: option 'tta' must be one of none, flip, squares, got "
+                              r"'scale'$"),
     ("model=MODEL&tta=flip", r"^teacher: option 'tta=flip' averages the labels' probabilities "
                              r"and needs decide=label$"),
     ("free=floor", r"^teacher: needs option 'model=PATH\.tflite'"),

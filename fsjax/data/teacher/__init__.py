@@ -25,9 +25,11 @@ The spec (``teacher`` in :mod:`fsjax.data.spec`)::
   most probable (softmax summed over the classes of each label). They differ where, say,
   ``floor`` is the top class at 40 % but the obstacle classes sum to 60 %: ``label`` calls it
   obstacle. It needs a file that keeps its logits.
-* ``tta``: ``none`` (the default) or ``flip``: the labels' probabilities of the frame and of its
-  mirror image (mirrored back) averaged before the decision, so a frame and its mirror get
-  mirrored labels; two passes of the network a frame. It needs ``decide=label``.
+* ``tta``: ``none`` (the default), ``flip`` or ``squares``: the labels' probabilities of several
+  views of the frame averaged before the decision: its mirror image, and with ``squares`` its
+  two end squares at a finer scale too (:mod:`fsjax.data.teacher.views`); a frame and its
+  mirror get mirrored labels. Two and six passes of the network a frame. It needs
+  ``decide=label``.
 * ``unsure``: what such a pixel becomes: ``ignore`` (the default: the student learns nothing
   there) or ``obstacle`` (free only where the teacher is sure: the safe side for a robot).
 * Splits: a wrapped spec's own. A folder or video has none: *train* is its frames but the
@@ -50,12 +52,11 @@ import numpy as np
 from tqdm import tqdm
 
 from fsjax.data.dataset import IGNORE, OBSTACLE, SPLITS, Dataset
-from fsjax.data.teacher import cache, network
+from fsjax.data.teacher import cache, network, views
 from fsjax.data.teacher.classes import (ADE20K_32, DECISIONS, DEFAULT_DECIDE, DEFAULT_FREE,
                                         DEFAULT_IGNORE, DEFAULT_MIN_CONFIDENCE, class_table,
-                                        label_probabilities, read_class_names, teacher_labels)
+                                        read_class_names, teacher_labels)
 from fsjax.errors import FsjaxError
-from fsjax.tta import TTA_MODES
 
 DEFAULT_VAL = 0.1
 UNSURE = {"ignore": IGNORE, "obstacle": OBSTACLE}  # option 'unsure': the label it gives
@@ -99,9 +100,9 @@ def load_teacher(frames: str, split: str, model: str, free: Sequence[str] = DEFA
     if decide not in DECISIONS:
         raise FsjaxError(f"teacher: option 'decide' must be one of {', '.join(DECISIONS)}, got "
                          f"{decide!r}")
-    if tta not in TTA_MODES:
-        raise FsjaxError(f"teacher: option 'tta' must be one of {', '.join(TTA_MODES)}, got "
-                         f"{tta!r}")
+    if tta not in views.TTA_MODES:
+        raise FsjaxError(f"teacher: option 'tta' must be one of {', '.join(views.TTA_MODES)}, "
+                         f"got {tta!r}")
     if tta != "none" and decide != "label":
         raise FsjaxError(f"teacher: option 'tta={tta}' averages the labels' probabilities and "
                          f"needs decide=label")
@@ -157,11 +158,7 @@ def label_frame(teacher: network.Teacher, frame: np.ndarray, table: np.ndarray,
     classes, logits = teacher.predict(frame)
     probabilities = None
     if logits is not None and (min_confidence > 0 or decide == "label"):
-        probabilities = teacher.to_frame(label_probabilities(logits, table), frame.shape[:2])
-        if tta == "flip":
-            _, mirrored = teacher.predict(np.ascontiguousarray(frame[:, ::-1]))
-            back = teacher.to_frame(label_probabilities(mirrored, table), frame.shape[:2])
-            probabilities = (probabilities + back[:, ::-1]) / 2
+        probabilities = views.view_probabilities(teacher, frame, table, tta, logits)
     return teacher_labels(classes if decide == "class" else None, probabilities, table,
                           min_confidence, UNSURE[unsure])
 
