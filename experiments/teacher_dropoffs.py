@@ -88,7 +88,8 @@ def main(argv=None) -> None:
                         help="teacher labellings to score (none: models only)")
     parser.add_argument("--decide", nargs="+", default=["class"], choices=("class", "label"),
                         help="the teacher's decision rules to score (the spec's 'decide')")
-    parser.add_argument("--tta", nargs="+", default=["none"], choices=("none", "flip", "squares"),
+    parser.add_argument("--tta", nargs="+", default=["none"],
+                        choices=("none", "flip", "squares"),
                         help="the teacher's test-time augmentations to score (the spec's 'tta'; "
                              "flip and squares need --decide label)")
     parser.add_argument("--checkpoint", action="append", default=[],
