@@ -5,7 +5,7 @@
 * ``squares``: ``flip``, averaged with ``flip`` of the frame's two end squares (the H×H squares
   at the left and right edges of a wide frame, the top and bottom of a tall one; averaged where
   they overlap). The graph sees a square without the squash and at a finer scale (a 640×480
-  frame's squares reach its 512² input at 1.07 pixels a pixel instead of 1.25 across).
+  frame is shrunk 1.25× across to a 512² input; its 480² squares are enlarged 1.07×).
   Six passes of the network a wide frame.
 
 Each returns ``(H, W, 2) float32`` p(``OBSTACLE``), p(``FREE``) at the frame's size
