@@ -112,8 +112,8 @@ def main(argv=None) -> None:
                                args.split)
         assert teacher.names == truth.names
         result = scores(truth.labels, teacher.labels, dropoff)
-        print(f"decide={decide} tta={tta} min_confidence={threshold:g}: labelled {result['labelled']:.3f}  "
-              f"IoU free {result['iou_free']:.3f}  false free {result['false_free']:.3f}"
+        print(f"decide={decide} tta={tta} min_confidence={threshold:g}: labelled "
+              f"{result['labelled']:.3f}  IoU free {result['iou_free']:.3f}  false free {result['false_free']:.3f}"
               f"{dropoff_text(result)}")
     if args.checkpoint:
         from fsjax.api import load_predictor
