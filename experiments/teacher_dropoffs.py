@@ -113,8 +113,8 @@ def main(argv=None) -> None:
         assert teacher.names == truth.names
         result = scores(truth.labels, teacher.labels, dropoff)
         print(f"decide={decide} tta={tta} min_confidence={threshold:g}: labelled "
-              f"{result['labelled']:.3f}  IoU free {result['iou_free']:.3f}  false free {result['false_free']:.3f}"
-              f"{dropoff_text(result)}")
+              f"{result['labelled']:.3f}  IoU free {result['iou_free']:.3f}  false free "
+              f"{result['false_free']:.3f}{dropoff_text(result)}")
     if args.checkpoint:
         from fsjax.api import load_predictor
     for checkpoint in args.checkpoint:
