@@ -34,6 +34,7 @@ from common import SHARED  # noqa: E402
 
 from fsjax.data.dataset import FREE, IGNORE  # noqa: E402
 from fsjax.data.spec import load_dataset  # noqa: E402
+from fsjax.data.teacher.views import TTA_MODES  # noqa: E402
 from fsjax.evaluate import confusion_matrix, metrics_from_confusion  # noqa: E402
 
 DEFAULT_MODEL = SHARED / "assets" / "deeplabv3_mnv2_ade20k_int8.tflite"
@@ -88,8 +89,7 @@ def main(argv=None) -> None:
                         help="teacher labellings to score (none: models only)")
     parser.add_argument("--decide", nargs="+", default=["class"], choices=("class", "label"),
                         help="the teacher's decision rules to score (the spec's 'decide')")
-    parser.add_argument("--tta", nargs="+", default=["none"],
-                        choices=("none", "flip", "squares"),
+    parser.add_argument("--tta", nargs="+", default=["none"], choices=TTA_MODES,
                         help="the teacher's test-time augmentations to score (the spec's 'tta'; "
                              "flip and squares need --decide label)")
     parser.add_argument("--checkpoint", action="append", default=[],
