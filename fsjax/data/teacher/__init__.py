@@ -79,7 +79,7 @@ def load_teacher(frames: str, split: str, model: str, free: Sequence[str] = DEFA
       labels: a class-name file; None: :data:`ADE20K_32`.
       unsure: ``ignore`` or ``obstacle``, the label of a pixel below ``min_confidence``.
       decide: ``class`` or ``label`` (module docstring).
-      tta: ``none`` or ``flip`` (module docstring).
+      tta: ``none``, ``flip`` or ``squares`` (module docstring).
 
     Raises:
       FsjaxError: one line naming the option and the problem (model file, class, share,
