@@ -6,7 +6,7 @@
   at the left and right edges of a wide frame, the top and bottom of a tall one; averaged where
   they overlap). The graph sees a square without the squash and at a finer scale (a 640×480
   frame is shrunk 1.25× across to a 512² input; its 480² squares are enlarged 1.07×).
-  Six passes of the network a wide frame.
+  Six passes of the network a wide or tall frame, two a square one.
 
 Each returns ``(H, W, 2) float32`` p(``OBSTACLE``), p(``FREE``) at the frame's size
 (:func:`~fsjax.data.teacher.classes.label_probabilities`).
@@ -50,12 +50,16 @@ def end_squares(frame_size: tuple[int, int]) -> list[tuple[slice, slice]]:
 def squares_probabilities(teacher, frame: np.ndarray, table: np.ndarray,
                           logits: Optional[np.ndarray] = None) -> np.ndarray:
     """``tta=squares`` (module docstring)."""
+    whole = mirrored_probabilities(teacher, frame, table, logits)
+    squares = end_squares(frame.shape[:2])
+    if len(squares) == 1:  # a square frame is its own end square
+        return whole
     total = np.zeros((*frame.shape[:2], 2), np.float32)
     count = np.zeros((*frame.shape[:2], 1), np.float32)
-    for rows, columns in end_squares(frame.shape[:2]):
+    for rows, columns in squares:
         total[rows, columns] += mirrored_probabilities(teacher, frame[rows, columns], table)
         count[rows, columns] += 1
-    return (mirrored_probabilities(teacher, frame, table, logits) + total / count) / 2
+    return (whole + total / count) / 2
 
 
 VIEWS = {"none": frame_probabilities, "flip": mirrored_probabilities,
