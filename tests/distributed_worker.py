@@ -16,6 +16,7 @@ to ``out`` without its step-3 checkpoint (to resume there, with ``resume``). ``f
 steps they share compiled once).
 """
 
+import functools
 import json
 import sys
 
@@ -102,7 +103,8 @@ def run(spec: dict) -> None:
 
 def replay(spec, model_config, train_config, images, labels, mesh) -> None:
     """Step by step along the one-device trajectory: from the one-device state after step k,
-    one step of each of the one-device, the data-parallel and the FSDP train steps on batch k.
+    one step of each of the one-device, the data-parallel and the FSDP train steps on batch k,
+    in float32, and of each step in float64 (``exact``, ``mesh64``, ``fsdp64``).
 
     Free-running trajectories at the real learning rate part by float noise amplified ~100x a
     step (Adam's first steps are sign descent, and gradient elements near zero take their sign
@@ -126,7 +128,13 @@ def replay(spec, model_config, train_config, images, labels, mesh) -> None:
     for k in range(spec.get("steps", STEPS)):
         batch_images, batch_labels = next(batches)
         results = {"exact": exact_step(template, steps["one"], current, batch_images, batch_labels)}
-        dump[f"{k + 1} exact loss_grad_norm"] = results["exact"].pop("loss_grad_norm")
+        for name in ("mesh", "fsdp"):  # the sharded steps in float64 too, as exact_step
+            place = functools.partial(train.shard_state, model_config=model_config,
+                                      train_config=train_config, mesh=mesh, fsdp=name == "fsdp")
+            results[f"{name}64"] = exact_step(template, steps[name], current, batch_images,
+                                              batch_labels, place=place, sharding=sharding)
+        for name in ("exact", "mesh64", "fsdp64"):
+            dump[f"{k + 1} {name} loss_grad_norm"] = results[name].pop("loss_grad_norm")
         for name, step_fn in steps.items():
             state = train.with_tree(template, dict(jax.device_put(current), step=int(current["step"])))
             if name == "one":
@@ -140,7 +148,7 @@ def replay(spec, model_config, train_config, images, labels, mesh) -> None:
                 [float(metrics["loss"]), float(metrics["grad_norm"])], np.float64)
             results[name] = step_tree(current, after)
         before = flatten({"params": current["params"]})
-        for name in ("one", "mesh", "fsdp"):
+        for name in ("one", "mesh", "fsdp", "mesh64", "fsdp64"):
             dump.update({f"{k + 1} {name} {key}": value
                          for key, value in leaf_errors(before, results["exact"], results[name]).items()})
         current = results["one"]["state"]
@@ -148,10 +156,12 @@ def replay(spec, model_config, train_config, images, labels, mesh) -> None:
     np.savez(spec["dump"], **dump)
 
 
-def exact_step(template, step_fn, current: dict, images, labels) -> dict:
-    """The one-device step from ``current`` computed in float64 (network, gradients, Adam):
-    the reference that each float32 step is measured against (float32's own error depends on
-    the CPU's summation order; float64's is ~1e-9 of it)."""
+def exact_step(template, step_fn, current: dict, images, labels, place=None,
+               sharding=None) -> dict:
+    """The step ``step_fn`` from ``current`` computed in float64 (network, gradients, Adam).
+    With the one-device step: the reference that each float32 step is measured against
+    (float32's own error depends on the CPU's summation order; float64's is ~1e-9 of it).
+    With a sharded step: ``place`` puts the state on its mesh, ``sharding`` the batch."""
     import jax
 
     from fsjax import distributed, train
@@ -160,6 +170,9 @@ def exact_step(template, step_fn, current: dict, images, labels) -> dict:
         as64 = lambda x: np.asarray(x, np.float64) if np.issubdtype(np.asarray(x).dtype, np.floating) else x
         current64 = jax.tree_util.tree_map(as64, current)  # numpy: the step donates its copy
         state = train.with_tree(template, dict(jax.device_put(current64), step=int(current["step"])))
+        if place is not None:
+            state = place(state)
+            images, labels = (jax.device_put(x, sharding) for x in (images, labels))
         state, metrics = step_fn(state, images, labels)
         after = distributed.host_copy(train.state_tree(state))
         result = step_tree(current64, after)

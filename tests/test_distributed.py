@@ -1,9 +1,10 @@
 """Data-parallel training: 4 devices = 1 device, 2 processes train together, checkpoints move.
 
 At the real learning rate (6e-4, 5 steps, :func:`test_each_step_on_four_devices_equals_one`):
-from the same state, one step of the data-parallel and of the FSDP train step is as close to
-the exact (float64) step as the one-device float32 step is: loss, gradients, batch-norm
-statistics and parameter updates, leaf by leaf.
+from the same state, one step of the data-parallel and of the FSDP train step equals the
+one-device step, leaf by leaf: in float64 in loss, gradients, batch-norm statistics and
+parameter updates; in float32 in loss and batch-norm statistics as closely as the one-device
+float32 step is to float64.
 The free-running runs below check the rest of the machinery (batches, validation,
 checkpoints, several processes) at the small rate explained next.
 
@@ -109,15 +110,24 @@ RESUMED = (("four", "four-to-one", 1), ("one", "one-to-four", 4))
 
 # Step by step at lr 6e-4 (tests/distributed_worker.py's replay), per leaf, relative to the
 # leaf's own scale (L2), each step measured against the exact (float64) one-device step from
-# the same state. The float32 steps differ from it by summation order, which differs with the
-# CPU, the device count and the sharding; batch norm over 8 samples amplifies that rounding.
-# The one-device float32 step sets the bound: the data-parallel and FSDP steps must be within
-# STEP_FACTOR times its worst error (+ STEP_FLOOR, float32's own resolution) in every
-# category. A per-device batch norm, a missing or doubled gradient all-reduce or a lost shard of
-# the batch is off by 1e-1 or more.
+# the same state. A per-device batch norm, a missing or doubled gradient all-reduce or a lost
+# shard of the batch is off by 1e-1 or more.
+# In float64 the data-parallel and FSDP steps must be within EXACT_REL of it in every category:
+# what remains is float64 rounding amplified by batch norm and the loss's float32 arithmetic
+# (measured: 2e-6 in the parameter updates, 1e-7 in the loss, 1e-8 in the gradients).
+# In float32 the steps differ from it by summation order, which differs with the CPU, the device
+# count and the sharding; batch norm over 8 samples amplifies that rounding. There the
+# one-device float32 step sets the bound for the forward quantities (FORWARD): the sharded steps
+# must be within STEP_FACTOR times its worst error (+ STEP_FLOOR, float32's own resolution).
+# float32 gradients are not compared: a pre-activation that summation order puts on the other
+# side of a ReLU6 kink changes its gradient discontinuously (measured: 3e-2 of one batch norm's
+# scale gradient at one step of five, with the loss equal to 2e-7); float64 moves no
+# pre-activation across a kink.
+EXACT_REL = 1e-5
 STEP_FACTOR = 4.0
 STEP_FLOOR = 1e-6
 CATEGORIES = ("loss", "grad_norm", "grads", "batch_stats", "params")
+FORWARD = ("loss", "batch_stats")
 # Biases of the batch norms that feed the residual stream: every consumer of that stream is a
 # 1x1 convolution followed by a batch norm, which removes a per-channel constant, so their
 # gradient is analytically zero and holds only float noise (|g| < 1e-6 of the largest).
@@ -135,8 +145,8 @@ def replayed(runs):
 
 
 def step_errors(dump: dict, name: str, steps: int = 5) -> dict:
-    """The worst error of train step ``name`` ("one", "mesh" or "fsdp") from the exact step, per
-    category, over the steps and leaves.
+    """The worst error of train step ``name`` ("one", "mesh", "fsdp", or "mesh64" and "fsdp64"
+    in float64) from the exact step, per category, over the steps and leaves.
 
     ``dump`` holds, per step and leaf, [|exact value|, |difference|, max |exact value|] (L2
     norms; parameters: the step's update), from distributed_worker.leaf_errors."""
@@ -165,11 +175,17 @@ def step_errors(dump: dict, name: str, steps: int = 5) -> dict:
 
 
 def assert_same_steps(dump: dict, name: str) -> dict:
-    """Each step of train step ``name`` is as close to exact as the one-device float32 step."""
+    """Each step of train step ``name`` equals the one-device step: in float64 within
+    EXACT_REL, in float32 (forward quantities) as closely as the one-device float32 step."""
+    exact = step_errors(dump, f"{name}64")
     reference, worst = step_errors(dump, "one"), step_errors(dump, name)
-    print(name, "worst:", {k: f"{v:.2g}" for k, v in worst.items()},
-          "one device:", {k: f"{v:.2g}" for k, v in reference.items()})
+    print(name, "float64:", {k: f"{v:.2g}" for k, v in exact.items()},
+          "float32:", {k: f"{v:.2g}" for k, v in worst.items()},
+          "one device float32:", {k: f"{v:.2g}" for k, v in reference.items()})
     for what in CATEGORIES:
+        assert exact[what] <= EXACT_REL, (f"{what}: {name} in float64 is {exact[what]:.3g} from "
+                                          f"the one-device float64 step")
+    for what in FORWARD:
         bound = STEP_FACTOR * reference[what] + STEP_FLOOR
         assert worst[what] <= bound, (f"{what}: {name} is {worst[what]:.3g} from the exact step, "
                                       f"the one-device float32 step {reference[what]:.3g}")
@@ -208,14 +224,7 @@ def state_keys() -> frozenset:
         {name: state[name] for name in ("params", "batch_stats", "opt_state")}))
 
 
-def run_grad_norm_rtol(replayed: dict) -> float:
-    """How far the gradient norms of one step of two float32 runs on different device counts
-    may part: each may be STEP_FACTOR times the one-device float32 step's error from the exact
-    (float64) step away from it (as the replay checks), so twice that, measured on this CPU."""
-    return 2 * (STEP_FACTOR * step_errors(replayed, "one")["grad_norm"] + STEP_FLOOR)
-
-
-def assert_same_training(a: dict, b: dict, grad_norm_rtol: float) -> dict:
+def assert_same_training(a: dict, b: dict) -> dict:
     """Equal within float error: losses, gradients (Adam moments), batch stats, parameters.
 
     Parameters: absolute 1e-5. Statistics: 1e-5 of the largest magnitude in their category (a
@@ -224,11 +233,12 @@ def assert_same_training(a: dict, b: dict, grad_norm_rtol: float) -> dict:
     their largest element, as the early layers' gradients come through batch norms (variance
     as E[x^2] - E[x]^2) and sums whose order depends on the device and process count
     (observed: 1e-4 on 4 devices, 1.5e-3 on 2 processes with gloo; a per-device batch norm or
-    a missing all-reduce is off by 1e-1 or more). Returns the worst error / tolerance per
-    category. The gradient norm: ``grad_norm_rtol`` (:func:`run_grad_norm_rtol`).
+    a missing all-reduce is off by 1e-1 or more). The gradient norm: relative 1e-2 too, as a
+    ReLU6 kink crossed by float noise moves it (observed: 1.2e-3). Returns the worst error /
+    tolerance per category.
     """
     np.testing.assert_allclose(a["loss_grad_norm"][:, 0], b["loss_grad_norm"][:, 0], rtol=REL)
-    np.testing.assert_allclose(a["loss_grad_norm"][:, 1], b["loss_grad_norm"][:, 1], rtol=grad_norm_rtol)
+    np.testing.assert_allclose(a["loss_grad_norm"][:, 1], b["loss_grad_norm"][:, 1], rtol=GRAD_REL)
     assert float(a["miou"]) == pytest.approx(float(b["miou"]), abs=1e-4)
     assert int(a["step"]) == int(b["step"])
     keys = [key for key in a if key.startswith("['")]
@@ -250,21 +260,21 @@ def assert_same_training(a: dict, b: dict, grad_norm_rtol: float) -> dict:
     return worst
 
 
-def test_four_devices_train_as_one(runs, replayed):
+def test_four_devices_train_as_one(runs):
     _, loaded = runs
     one, four = loaded["one"], loaded["four"]
     assert int(one["devices"]) == 1 and int(four["devices"]) == 4
     assert len(one["loss_grad_norm"]) == 3
-    assert_same_training(one, four, run_grad_norm_rtol(replayed))
+    assert_same_training(one, four)
 
 
-def test_two_processes_train_together(runs, replayed):
+def test_two_processes_train_together(runs):
     _, loaded = runs
     first, second = loaded["two-0"], loaded["two-1"]
     assert int(first["devices"]) == 4 and int(first["local_devices"]) == 2
     for key in first:  # replicated results: the very same numbers in both processes
         np.testing.assert_array_equal(first[key], second[key], err_msg=key)
-    assert_same_training(loaded["one"], first, run_grad_norm_rtol(replayed))
+    assert_same_training(loaded["one"], first)
 
 
 def test_two_process_checkpoint_evaluates_on_one_device(runs, tmp_path):
@@ -297,7 +307,7 @@ def _path(key: str) -> str:
     return re.sub(r"[\[\]'.]+", "/", key).strip("/")
 
 
-def test_checkpoints_restore_across_device_counts(runs, replayed):
+def test_checkpoints_restore_across_device_counts(runs):
     """Saved on 4 devices, resumed on 1 at step 2 (and the reverse): the same step 3."""
     import jax
 
@@ -321,7 +331,7 @@ def test_checkpoints_restore_across_device_counts(runs, replayed):
         assert len(resumed["loss_grad_norm"]) == 1  # only step 3 ran
         uninterrupted = dict(loaded[source])
         uninterrupted["loss_grad_norm"] = uninterrupted["loss_grad_norm"][2:]
-        assert_same_training(uninterrupted, resumed, run_grad_norm_rtol(replayed))
+        assert_same_training(uninterrupted, resumed)
 
 
 def test_mesh_shardings_and_batch_checks():
