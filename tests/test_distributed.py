@@ -120,9 +120,9 @@ RESUMED = (("four", "four-to-one", 1), ("one", "one-to-four", 4))
 # one-device float32 step sets the bound for the forward quantities (FORWARD): the sharded steps
 # must be within STEP_FACTOR times its worst error (+ STEP_FLOOR, float32's own resolution).
 # float32 gradients are not compared: a pre-activation that summation order puts on the other
-# side of a ReLU6 kink changes its gradient discontinuously (measured: 3e-2 of one batch norm's
-# scale gradient at one step of five, with the loss equal to 2e-7); float64 moves no
-# pre-activation across a kink.
+# side of a ReLU6 kink changes a gradient discontinuously and the loss not at all (RESULTS
+# `tests`: one step of five off by 3e-2 in one leaf, the loss equal to 2e-7); float64's
+# rounding is 1e-9 of float32's, too small to move a pre-activation across a kink.
 EXACT_REL = 1e-5
 STEP_FACTOR = 4.0
 STEP_FLOOR = 1e-6
