@@ -16,7 +16,6 @@ to ``out`` without its step-3 checkpoint (to resume there, with ``resume``). ``f
 steps they share compiled once).
 """
 
-import functools
 import json
 import sys
 
@@ -124,58 +123,60 @@ def replay(spec, model_config, train_config, images, labels, mesh) -> None:
     current = distributed.host_copy(train.state_tree(template))
     batches = random_batches(images, labels, BATCH, train_config.seed)
     sharding = distributed.batch_sharding(mesh)
+
+    def placement(name: str):
+        """How step ``name`` takes its state and batch: on the mesh, or as they are (None)."""
+        if name == "one":
+            return None
+        def place(state, images, labels):
+            state = train.shard_state(state, model_config, train_config, mesh, fsdp=name == "fsdp")
+            return (state, *(jax.device_put(x, sharding) for x in (images, labels)))
+        return place
+
     dump = {}
     for k in range(spec.get("steps", STEPS)):
-        batch_images, batch_labels = next(batches)
-        results = {"exact": exact_step(template, steps["one"], current, batch_images, batch_labels)}
-        for name in ("mesh", "fsdp"):  # the sharded steps in float64 too, as exact_step
-            place = functools.partial(train.shard_state, model_config=model_config,
-                                      train_config=train_config, mesh=mesh, fsdp=name == "fsdp")
-            results[f"{name}64"] = exact_step(template, steps[name], current, batch_images,
-                                              batch_labels, place=place, sharding=sharding)
-        for name in ("exact", "mesh64", "fsdp64"):
-            dump[f"{k + 1} {name} loss_grad_norm"] = results[name].pop("loss_grad_norm")
+        batch = next(batches)
+        results = {}
         for name, step_fn in steps.items():
-            state = train.with_tree(template, dict(jax.device_put(current), step=int(current["step"])))
-            if name == "one":
-                inputs = (batch_images, batch_labels)
-            else:
-                state = train.shard_state(state, model_config, train_config, mesh, fsdp=name == "fsdp")
-                inputs = tuple(jax.device_put(x, sharding) for x in (batch_images, batch_labels))
-            state, metrics = step_fn(state, *inputs)
-            after = distributed.host_copy(train.state_tree(state))
-            dump[f"{k + 1} {name} loss_grad_norm"] = np.asarray(
-                [float(metrics["loss"]), float(metrics["grad_norm"])], np.float64)
-            results[name] = step_tree(current, after)
+            for exact in (False, True):
+                results[f"{name}64" if exact else name] = one_step(
+                    template, step_fn, current, *batch, placement(name), exact)
+        results["exact"] = results.pop("one64")  # the reference
+        for name, result in results.items():
+            dump[f"{k + 1} {name} loss_grad_norm"] = result.pop("loss_grad_norm")
         before = flatten({"params": current["params"]})
-        for name in ("one", "mesh", "fsdp", "mesh64", "fsdp64"):
-            dump.update({f"{k + 1} {name} {key}": value
-                         for key, value in leaf_errors(before, results["exact"], results[name]).items()})
+        for name, result in results.items():
+            if name != "exact":
+                dump.update({f"{k + 1} {name} {key}": value
+                             for key, value in leaf_errors(before, results["exact"], result).items()})
         current = results["one"]["state"]
     dump["devices"] = np.asarray(jax.device_count())
     np.savez(spec["dump"], **dump)
 
 
-def exact_step(template, step_fn, current: dict, images, labels, place=None,
-               sharding=None) -> dict:
-    """The step ``step_fn`` from ``current`` computed in float64 (network, gradients, Adam).
-    With the one-device step: the reference that each float32 step is measured against
-    (float32's own error depends on the CPU's summation order; float64's is ~1e-9 of it).
-    With a sharded step: ``place`` puts the state on its mesh, ``sharding`` the batch."""
+def one_step(template, step_fn, current: dict, images, labels, place=None,
+             exact: bool = False) -> dict:
+    """One step of ``step_fn`` from the host state ``current`` (:func:`step_tree`, with the
+    loss and gradient norm); ``place(state, images, labels)`` puts them on a mesh first.
+    ``exact``: computed in float64 (network, gradients, Adam); the one-device float64 step is
+    the reference that each step is measured against (float32's own error depends on the
+    CPU's summation order; float64's is ~1e-9 of it)."""
+    import contextlib
+
     import jax
 
     from fsjax import distributed, train
 
-    with float64_network():
-        as64 = lambda x: np.asarray(x, np.float64) if np.issubdtype(np.asarray(x).dtype, np.floating) else x
-        current64 = jax.tree_util.tree_map(as64, current)  # numpy: the step donates its copy
-        state = train.with_tree(template, dict(jax.device_put(current64), step=int(current["step"])))
+    with float64_network() if exact else contextlib.nullcontext():
+        if exact:
+            as64 = lambda x: np.asarray(x, np.float64) if np.issubdtype(np.asarray(x).dtype, np.floating) else x
+            current = jax.tree_util.tree_map(as64, current)
+        # device_put copies the host arrays: the step donates its state
+        state = train.with_tree(template, dict(jax.device_put(current), step=int(current["step"])))
         if place is not None:
-            state = place(state)
-            images, labels = (jax.device_put(x, sharding) for x in (images, labels))
+            state, images, labels = place(state, images, labels)
         state, metrics = step_fn(state, images, labels)
-        after = distributed.host_copy(train.state_tree(state))
-        result = step_tree(current64, after)
+        result = step_tree(current, distributed.host_copy(train.state_tree(state)))
     result["loss_grad_norm"] = np.asarray([float(metrics["loss"]), float(metrics["grad_norm"])], np.float64)
     return result
 
