@@ -114,7 +114,7 @@ RESUMED = (("four", "four-to-one", 1), ("one", "one-to-four", 4))
 # shard of the batch is off by 1e-1 or more.
 # In float64 the data-parallel and FSDP steps must be within EXACT_REL of it in every category:
 # what remains is float64 rounding amplified by batch norm and the loss's float32 arithmetic
-# (measured: 2e-6 in the parameter updates, 1e-7 in the loss, 1e-8 in the gradients).
+# (measured: 2e-6 in the parameter updates, 5e-7 in the loss, 2e-8 in the gradients).
 # In float32 the steps differ from it by summation order, which differs with the CPU, the device
 # count and the sharding; batch norm over 8 samples amplifies that rounding. There the
 # one-device float32 step sets the bound for the forward quantities (FORWARD): the sharded steps
